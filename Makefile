@@ -1,0 +1,27 @@
+# ToolGen on ROS 2. Two commands matter: `make demo` (the main job) and `make test` (the tests).
+# Both run `make setup` first, which installs whatever is missing (idempotent, seconds when done).
+SHELL := /bin/bash
+VENV := $(CURDIR)/.venv
+# Keep DDS discovery on this machine unless the caller chose otherwise.
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+
+.PHONY: setup demo test test-slow lint clean
+
+setup:
+	@bash scripts/setup.sh
+
+demo: setup
+	$(VENV)/bin/toolgen demo
+
+lint: setup
+	$(VENV)/bin/ruff check src tests
+	$(VENV)/bin/ruff format --check src tests
+
+test: lint
+	$(VENV)/bin/python -m pytest -q
+
+test-slow: setup
+	$(VENV)/bin/python -m pytest -q -m slow
+
+clean:
+	rm -rf ros2_ws/build ros2_ws/log .pytest_cache .ruff_cache out

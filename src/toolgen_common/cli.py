@@ -1,0 +1,111 @@
+"""The `toolgen` command line. Each subcommand imports its machinery only when it runs.
+
+toolgen launch GRAPH              start a node graph (built-in name or YAML file)
+toolgen plan --observation ...    call /plan_tool_trajectory with cloud files, print the answer as JSON
+toolgen clouds publish FILE       publish a recorded cloud latched on a topic
+toolgen demo                      the main job (`make demo`)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+
+def _cmd_launch(args) -> int:
+    from toolgen_common.launcher import GraphError, launch
+
+    try:
+        return launch(args.graph)
+    except GraphError as exc:
+        print(f"toolgen launch: {exc}", file=sys.stderr)
+        return 2
+
+
+def _cmd_plan(args) -> int:
+    from toolgen_common.cloud_io import load_cloud
+    from toolgen_planner.client import PlanRequestSpec, build_request, call_plan_service, response_summary
+
+    spec = PlanRequestSpec(
+        observation=load_cloud(args.observation),
+        goal=load_cloud(args.goal),
+        tool=load_cloud(args.tool),
+        frame_id=args.frame,
+        tool_frame_id=args.tool_frame,
+        task=args.task,
+        num_reset_inits=args.inits,
+        seed=args.seed,
+    )
+    if not os.environ.get("ROS_DOMAIN_ID"):
+        print("toolgen plan: set ROS_DOMAIN_ID to the domain `toolgen launch` printed", file=sys.stderr)
+        return 2
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    summary = response_summary(call_plan_service(build_request(spec), timeout_s=args.timeout))
+    text = json.dumps(summary, indent=2)
+    if args.out:
+        with open(args.out, "w") as f:
+            f.write(text + "\n")
+    print(text)
+    return 0 if summary["success"] else 3
+
+
+def _cmd_clouds_publish(args) -> int:
+    from toolgen_perception.cloud_publisher_node import main
+
+    main([sys.argv[0], args.file, "--topic", args.topic, "--frame", args.frame])
+    return 0
+
+
+def _cmd_demo(args) -> int:
+    from toolgen_common.demo import run_demo
+
+    return run_demo(out_dir=args.out)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="toolgen", description="ToolGen on ROS 2: tool-use trajectories for dough.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("launch", help="start a node graph as separate processes (Ctrl-C stops all)")
+    p.add_argument("graph", help="built-in graph name (e.g. 'planner') or a YAML graph file")
+    p.set_defaults(func=_cmd_launch)
+
+    p = sub.add_parser("plan", help="call /plan_tool_trajectory with cloud files and print the response as JSON")
+    p.add_argument("--observation", required=True, help="dough cloud P^o (.npy/.ply/.pcd) [m], dough frame")
+    p.add_argument("--goal", required=True, help="goal cloud P^g [m], dough frame")
+    p.add_argument("--tool", required=True, help="tool cloud [m], tool frame")
+    p.add_argument("--frame", default="dough", help="frame_id of observation and goal")
+    p.add_argument("--tool-frame", default="tool", help="frame_id of the tool cloud")
+    p.add_argument("--task", default="", help="roll | cut | small_scoop | large_scoop (default: infer)")
+    p.add_argument("--inits", type=int, default=0, help="reset initialisations (0 = planner default)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for the answer")
+    p.add_argument("--out", help="also write the JSON here")
+    p.set_defaults(func=_cmd_plan)
+
+    clouds = sub.add_parser("clouds", help="recorded point clouds").add_subparsers(dest="clouds_command", required=True)
+    p = clouds.add_parser("publish", help="publish a cloud file latched (transient-local) on a topic")
+    p.add_argument("file", help=".npy (N,3), .ply or .pcd [m]")
+    p.add_argument("--topic", default="/goal_cloud")
+    p.add_argument("--frame", default="dough")
+    p.set_defaults(func=_cmd_clouds_publish)
+
+    p = sub.add_parser("demo", help="run the most complete pipeline that exists (what `make demo` runs)")
+    p.add_argument("--out", default="out/demo", help="folder for the demo's files")
+    p.set_defaults(func=_cmd_demo)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (FileNotFoundError, ValueError, TimeoutError) as exc:
+        print(f"toolgen {args.command}: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

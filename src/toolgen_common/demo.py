@@ -1,0 +1,82 @@
+"""`make demo` / `toolgen demo`: run the most complete real pipeline that exists, and say what it ran.
+
+Now: the planner graph is started by the launcher in its own processes (loopback DDS, private domain), a
+planning request built from synthetic dough / goal / rolling-pin clouds goes over DDS to
+/plan_tool_trajectory, and a corrupted request shows the validation path. No trained ToolGen weights exist
+yet, so the planner answers MODEL_NOT_LOADED; the demo prints that answer as it is.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from toolgen_common.cloud_io import save_cloud
+from toolgen_common.ros_env import localhost_ros_env
+
+
+def synthetic_roll_problem(seed: int = 0, n: int = 2000) -> dict[str, np.ndarray]:
+    """Dough block (10 x 10 x 4 cm) on the table, its rolled-flat goal (16 x 12 x 1.5 cm) and a
+    rolling-pin surface cloud (radius 2 cm, length 24 cm, axis along y). Dough frame: origin at the dough
+    centre on the table, z up [m]; the tool cloud is in its own frame (origin at the pin centre)."""
+    rng = np.random.default_rng(seed)
+    dough = rng.uniform([-0.05, -0.05, 0.0], [0.05, 0.05, 0.04], size=(n, 3))
+    goal = rng.uniform([-0.08, -0.06, 0.0], [0.08, 0.06, 0.015], size=(n, 3))
+    angle = rng.uniform(0, 2 * np.pi, 1000)
+    along = rng.uniform(-0.12, 0.12, 1000)
+    tool = np.stack([0.02 * np.cos(angle), along, 0.02 * np.sin(angle)], axis=1)
+    return {"observation": dough, "goal": goal, "tool": tool}
+
+
+def run_demo(out_dir: str = "out/demo") -> int:
+    from toolgen_planner.client import PlanRequestSpec, build_request, call_plan_service, response_summary
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    problem = synthetic_roll_problem()
+    for name, points in problem.items():
+        save_cloud(out / f"{name}.npy", points)
+
+    env, lease = localhost_ros_env()
+    os.environ.update(env)
+    print(f"[demo] ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']} discovery={env['ROS_AUTOMATIC_DISCOVERY_RANGE']}")
+    print("[demo] step 1: `toolgen launch planner` (planner node in its own process)")
+    launcher = subprocess.Popen([sys.executable, "-m", "toolgen_common.cli", "launch", "planner"], env=env)
+    results = {}
+    try:
+        spec = PlanRequestSpec(task="roll", **problem)
+        t0 = time.perf_counter()
+        print("[demo] step 2: valid request over DDS (dough, goal, rolling pin; task roll)")
+        results["valid_request"] = response_summary(call_plan_service(build_request(spec), wait_for_server_s=30))
+        results["valid_request"]["round_trip_s"] = time.perf_counter() - t0
+        print("[demo] step 3: request with a NaN in the observation (validation path)")
+        request = build_request(spec)
+        # numpy_to_cloud refuses NaN, so corrupt the encoded bytes the way a faulty driver would.
+        raw = np.frombuffer(bytes(request.observation.data), dtype=np.float32).copy()
+        raw[7 * 3 + 2] = np.nan
+        request.observation.data = raw.tobytes()
+        results["nan_request"] = response_summary(call_plan_service(request))
+    finally:
+        launcher.send_signal(signal.SIGINT)
+        launcher_status = launcher.wait(timeout=20)
+        if lease is not None:
+            lease.release()
+
+    (out / "responses.json").write_text(json.dumps(results, indent=2) + "\n")
+    valid, nan = results["valid_request"], results["nan_request"]
+    print("\n[demo] what ran: setup, the launcher, a real planner node process, two service calls over DDS")
+    print(f"[demo] valid request  -> {valid['error_name']}: {valid['message']}")
+    print(f"[demo]                   round trip {valid['round_trip_s']:.2f} s (includes DDS discovery)")
+    print(f"[demo] NaN request    -> {nan['error_name']}: {nan['message']}")
+    print(f"[demo] launcher exit status after Ctrl-C: {launcher_status}")
+    print("[demo] not run yet: ToolGen generation and pose optimisation (no trained weights in this build),")
+    print("[demo]              the simulator and the executor; no trajectory was produced.")
+    print(f"[demo] files: {out}/observation.npy goal.npy tool.npy responses.json")
+    return 0 if launcher_status == 0 and nan["error_name"] == "NAN_IN_CLOUD" else 1

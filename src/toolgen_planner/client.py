@@ -1,0 +1,113 @@
+"""Client of /plan_tool_trajectory for scripts and the `toolgen plan` command.
+
+`call_plan_service` runs its own short-lived rclpy context so it can be used from plain Python.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from toolgen_common.pointcloud2 import numpy_to_cloud
+
+
+@dataclass(frozen=True)
+class PlanRequestSpec:
+    """What to send. Clouds are (N, 3) [m]; observation and goal in `frame_id`, the tool in `tool_frame_id`."""
+
+    observation: np.ndarray
+    goal: np.ndarray
+    tool: np.ndarray
+    frame_id: str = "dough"
+    tool_frame_id: str = "tool"
+    task: str = ""
+    candidate_tools: tuple[np.ndarray, ...] = ()
+    num_reset_inits: int = 0
+    seed: int = 0
+    lambda_collision: float = 0.0
+    lambda_regularisation: float = 0.0
+    return_generated_clouds: bool = False
+    goal_frame_id: str | None = None  # None: same as frame_id
+
+
+def build_request(spec: PlanRequestSpec):
+    from toolgen_interfaces.srv import PlanToolTrajectory
+
+    request = PlanToolTrajectory.Request()
+    request.observation = numpy_to_cloud(spec.observation, spec.frame_id)
+    request.goal = numpy_to_cloud(spec.goal, spec.goal_frame_id or spec.frame_id)
+    request.tool = numpy_to_cloud(spec.tool, spec.tool_frame_id)
+    request.candidate_tools = [numpy_to_cloud(c, spec.tool_frame_id) for c in spec.candidate_tools]
+    request.task = spec.task
+    request.num_reset_inits = spec.num_reset_inits
+    request.seed = spec.seed
+    request.lambda_collision = spec.lambda_collision
+    request.lambda_regularisation = spec.lambda_regularisation
+    request.return_generated_clouds = spec.return_generated_clouds
+    return request
+
+
+def response_summary(response) -> dict:
+    """JSON-friendly view of a PlanToolTrajectory response."""
+    from toolgen_interfaces.srv import PlanToolTrajectory
+
+    codes = {
+        getattr(PlanToolTrajectory.Response, name): name
+        for name in dir(PlanToolTrajectory.Response)
+        if name.isupper() and isinstance(getattr(PlanToolTrajectory.Response, name), int)
+    }
+    return {
+        "success": bool(response.success),
+        "error_code": int(response.error_code),
+        "error_name": codes.get(int(response.error_code), "UNKNOWN"),
+        "message": response.message,
+        "chosen_tool_index": int(response.chosen_tool_index),
+        "tool_poses": [
+            {
+                "t": p.header.stamp.sec + 1e-9 * p.header.stamp.nanosec,
+                "position": [p.pose.position.x, p.pose.position.y, p.pose.position.z],
+                "orientation_xyzw": [
+                    p.pose.orientation.x,
+                    p.pose.orientation.y,
+                    p.pose.orientation.z,
+                    p.pose.orientation.w,
+                ],
+            }
+            for p in response.tool_poses
+        ],
+        "timings_s": {t.stage: t.seconds for t in response.timings},
+    }
+
+
+class ServiceUnavailableError(TimeoutError):
+    """No server answered on /plan_tool_trajectory in time."""
+
+
+def call_plan_service(request, timeout_s: float = 60.0, wait_for_server_s: float = 20.0):
+    """Send one request and return the response; raises ServiceUnavailableError / TimeoutError."""
+    import rclpy
+    from toolgen_interfaces.srv import PlanToolTrajectory
+
+    from toolgen_planner.node import SERVICE_NAME
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("plan_client", context=context)
+    try:
+        client = node.create_client(PlanToolTrajectory, SERVICE_NAME)
+        if not client.wait_for_service(timeout_sec=wait_for_server_s):
+            raise ServiceUnavailableError(f"no server on {SERVICE_NAME} after {wait_for_server_s:.0f} s")
+        future = client.call_async(request)
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        deadline = time.monotonic() + timeout_s
+        while not future.done() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+        if not future.done():
+            raise TimeoutError(f"{SERVICE_NAME} did not answer within {timeout_s:.0f} s")
+        return future.result()
+    finally:
+        node.destroy_node()
+        context.try_shutdown()

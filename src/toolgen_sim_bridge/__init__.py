@@ -1,0 +1,1 @@
+"""Sim-bridge role: Taichi MLS-MPM dough simulator, tool library, tasks and virtual cameras (ROS-free core)."""
