@@ -38,22 +38,22 @@ def quat_to_matrix(q: torch.Tensor) -> torch.Tensor:
 
 def matrix_to_quat(R: torch.Tensor) -> torch.Tensor:
     """(..., 3, 3) rotation -> (..., 4) quaternion (x, y, z, w) with w >= 0."""
-    m = R
-    trace = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
-    # Four candidate solutions; take the numerically best one per element (largest denominator).
+    m00, m01, m02 = R[..., 0, 0], R[..., 0, 1], R[..., 0, 2]
+    m10, m11, m12 = R[..., 1, 0], R[..., 1, 1], R[..., 1, 2]
+    m20, m21, m22 = R[..., 2, 0], R[..., 2, 1], R[..., 2, 2]
+    # Four algebraically equal solutions (each scaled by 4 * one component); per element take the one
+    # with the largest scale, which is the numerically stable choice.
+    scales = torch.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1)
     cands = torch.stack(
         [
-            torch.stack([m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1], 1 + trace], -1),
-            torch.stack([1 + m[..., 0, 0] - m[..., 1, 1] - m[..., 2, 2], m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0], m[..., 2, 1] - m[..., 1, 2]], -1),
-            torch.stack([m[..., 0, 1] + m[..., 1, 0], 1 - m[..., 0, 0] + m[..., 1, 1] - m[..., 2, 2], m[..., 1, 2] + m[..., 2, 1], m[..., 0, 2] - m[..., 2, 0]], -1),
-            torch.stack([m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1], 1 - m[..., 0, 0] - m[..., 1, 1] + m[..., 2, 2], m[..., 1, 0] - m[..., 0, 1]], -1),
+            torch.stack([m21 - m12, m02 - m20, m10 - m01, scales[..., 0]], -1),
+            torch.stack([scales[..., 1], m01 + m10, m02 + m20, m21 - m12], -1),
+            torch.stack([m01 + m10, scales[..., 2], m12 + m21, m02 - m20], -1),
+            torch.stack([m02 + m20, m12 + m21, scales[..., 3], m10 - m01], -1),
         ],
         dim=-2,
-    )  # fmt: skip
-    pick = torch.stack(
-        [1 + trace, 1 + m[..., 0, 0] - m[..., 1, 1] - m[..., 2, 2],
-         1 - m[..., 0, 0] + m[..., 1, 1] - m[..., 2, 2], 1 - m[..., 0, 0] - m[..., 1, 1] + m[..., 2, 2]], -1
-    ).argmax(-1)  # fmt: skip
+    )
+    pick = scales.argmax(-1)
     q = torch.gather(cands, -2, pick[..., None, None].expand(pick.shape + (1, 4))).squeeze(-2)
     q = q / q.norm(dim=-1, keepdim=True)
     return torch.where(q[..., 3:4] < 0, -q, q)
