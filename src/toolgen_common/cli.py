@@ -58,6 +58,40 @@ def _cmd_clouds_publish(args) -> int:
     return 0
 
 
+def _cmd_align(args) -> int:
+    import numpy as np
+
+    from toolgen_common.cloud_io import load_cloud
+    from toolgen_planner.pose_optimisation import PoseOptConfig, align_tool
+
+    generated = np.load(args.generated, allow_pickle=False)
+    config = PoseOptConfig(method=args.method, num_reset_inits=args.inits, seed=args.seed, horizon=args.horizon)
+    result = align_tool(load_cloud(args.tool), load_cloud(args.observation), generated, config)
+    report = {
+        "method": result.method,
+        "frame": "dough; poses map tool-frame points into the dough frame",
+        "reset_pose": result.reset_pose.tolist(),
+        "delta_poses": result.delta_poses.tolist(),
+        "tool_poses": result.tool_poses.tolist(),
+        "deltas_dp_m_euler_xyz_rad": result.deltas.tolist(),
+        "costs": {"reset": result.reset_cost, "delta": result.delta_cost},
+        "timings_s": result.timings,
+    }
+    with open(args.out, "w") as f:
+        json.dump(report, f, indent=1)
+    print(json.dumps({"out": args.out, "costs": report["costs"], "timings_s": result.timings}))
+    return 0
+
+
+def _cmd_bench(args) -> int:
+    if args.target == "pose-opt":
+        from toolgen_planner.bench_pose_opt import run_benchmark
+
+        report = run_benchmark(problems=args.problems, fast_repeats=args.repeats)
+    print(json.dumps(report, indent=2 if not args.json else None))
+    return 0
+
+
 def _cmd_demo(args) -> int:
     from toolgen_common.demo import run_demo
 
@@ -91,6 +125,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--topic", default="/goal_cloud")
     p.add_argument("--frame", default="dough")
     p.set_defaults(func=_cmd_clouds_publish)
+
+    p = sub.add_parser("align", help="align a real tool to a generated tool trajectory (sequential pose optimisation)")
+    p.add_argument("--tool", required=True, help="real tool cloud (.npy/.ply/.pcd) [m], tool frame")
+    p.add_argument("--observation", required=True, help="dough cloud P^o [m], dough frame")
+    p.add_argument(
+        "--generated", required=True, help=".npy of shape (H+1, M, 3): generated tool clouds [m], dough frame"
+    )
+    p.add_argument("--out", required=True, help="poses.json: T_0, T_1..T_H (4x4), X_0..X_H, costs, timings")
+    p.add_argument("--method", choices=["paper", "fast"], default="fast")
+    p.add_argument("--inits", type=int, default=20, help="random reset initialisations")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--horizon", type=int, default=50, help="H (the generated file must hold H+1 clouds)")
+    p.set_defaults(func=_cmd_align)
+
+    p = sub.add_parser("bench", help="benchmarks that print JSON")
+    p.add_argument("target", choices=["pose-opt"])
+    p.add_argument("--json", action="store_true", help="one-line JSON (default: indented)")
+    p.add_argument("--problems", type=int, default=3, help="number of synthetic problems")
+    p.add_argument("--repeats", type=int, default=3, help="timed runs of the fast optimiser per problem")
+    p.set_defaults(func=_cmd_bench)
 
     p = sub.add_parser("demo", help="run the most complete pipeline that exists (what `make demo` runs)")
     p.add_argument("--out", default="out/demo", help="folder for the demo's files")

@@ -1,9 +1,12 @@
 """`make demo` / `toolgen demo`: run the most complete real pipeline that exists, and say what it ran.
 
-Now: the planner graph is started by the launcher in its own processes (loopback DDS, private domain), a
-planning request built from synthetic dough / goal / rolling-pin clouds goes over DDS to
-/plan_tool_trajectory, and a corrupted request shows the validation path. No trained ToolGen weights exist
-yet, so the planner answers MODEL_NOT_LOADED; the demo prints that answer as it is.
+Now:
+1. the planner graph is started by the launcher in its own processes (loopback DDS, private domain), a
+   planning request built from synthetic dough / goal / rolling-pin clouds goes over DDS to
+   /plan_tool_trajectory, and a corrupted request shows the validation path. No trained ToolGen weights
+   exist yet, so the planner answers MODEL_NOT_LOADED; the demo prints that answer as it is;
+2. sequential pose optimisation (the non-learned half of ToolGen) aligns a tool to a synthetic generated
+   trajectory whose true poses are known, and the demo prints the pose errors and the timings.
 """
 
 from __future__ import annotations
@@ -33,6 +36,27 @@ def synthetic_roll_problem(seed: int = 0, n: int = 2000) -> dict[str, np.ndarray
     along = rng.uniform(-0.12, 0.12, 1000)
     tool = np.stack([0.02 * np.cos(angle), along, 0.02 * np.sin(angle)], axis=1)
     return {"observation": dough, "goal": goal, "tool": tool}
+
+
+def align_known_problem(out: Path) -> dict:
+    """Run the fast pose optimiser where the answer is known and report how close it got."""
+    from toolgen_planner.alignment_problems import make_problem
+    from toolgen_planner.pose_optimisation import align_tool
+
+    problem = make_problem(seed=0, shape="spatula")
+    result = align_tool(problem.tool, problem.observation, problem.generated, lambda_collision=0.0)
+    np.save(out / "alignment_poses.npy", result.tool_poses)
+    position_mm = np.linalg.norm(result.tool_poses[:, :3, 3] - problem.true_poses[:, :3, 3], axis=1) * 1000
+    relative = np.einsum("tji,tjk->tik", result.tool_poses[:, :3, :3], problem.true_poses[:, :3, :3])
+    angle_deg = np.degrees(np.arccos(np.clip((np.trace(relative, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+    return {
+        "horizon": len(result.delta_poses),
+        "total_s": result.timings["total_s"],
+        "reset_cost": result.reset_cost,
+        "delta_cost": result.delta_cost,
+        "max_position_error_mm": float(position_mm.max()),
+        "max_rotation_error_deg": float(angle_deg.max()),
+    }
 
 
 def run_demo(out_dir: str = "out/demo") -> int:
@@ -69,6 +93,8 @@ def run_demo(out_dir: str = "out/demo") -> int:
         if lease is not None:
             lease.release()
 
+    print("[demo] step 4: sequential pose optimisation on a synthetic generated trajectory (known poses)")
+    results["alignment"] = align_known_problem(out)
     (out / "responses.json").write_text(json.dumps(results, indent=2) + "\n")
     valid, nan = results["valid_request"], results["nan_request"]
     print("\n[demo] what ran: setup, the launcher, a real planner node process, two service calls over DDS")
@@ -76,7 +102,14 @@ def run_demo(out_dir: str = "out/demo") -> int:
     print(f"[demo]                   round trip {valid['round_trip_s']:.2f} s (includes DDS discovery)")
     print(f"[demo] NaN request    -> {nan['error_name']}: {nan['message']}")
     print(f"[demo] launcher exit status after Ctrl-C: {launcher_status}")
-    print("[demo] not run yet: ToolGen generation and pose optimisation (no trained weights in this build),")
-    print("[demo]              the simulator and the executor; no trajectory was produced.")
-    print(f"[demo] files: {out}/observation.npy goal.npy tool.npy responses.json")
+    a = results["alignment"]
+    print(
+        f"[demo] pose optimisation (fast, H={a['horizon']}): {a['total_s']:.2f} s, worst pose error "
+        f"{a['max_position_error_mm']:.2f} mm / {a['max_rotation_error_deg']:.2f} deg over {a['horizon'] + 1} poses"
+    )
+    print("[demo]   (lambda_r = 0.1 trades exact rotation tracking for smaller motions, as in the paper;")
+    print("[demo]    the time includes first-call warm-up)")
+    print("[demo] not run yet: ToolGen generation (no trained weights in this build), the simulator and the")
+    print("[demo]              executor; the planner produced no trajectory for the dough request.")
+    print(f"[demo] files: {out}/observation.npy goal.npy tool.npy responses.json alignment_poses.npy")
     return 0 if launcher_status == 0 and nan["error_name"] == "NAN_IN_CLOUD" else 1

@@ -163,26 +163,35 @@ def kabsch(source: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | N
 
 
 # ---------------------------------------------------------------- Chamfer
-def nearest_sq_dist(query: torch.Tensor, reference: torch.Tensor, chunk: int = 4096) -> torch.Tensor:
-    """Squared distance from every query point to its nearest reference point.
+def nearest_neighbours(query: torch.Tensor, reference: torch.Tensor, chunk: int = 1024) -> torch.Tensor:
+    """Index of the nearest reference point of every query point (brute force, chunked, no autograd).
 
-    query (..., N, 3), reference (..., M, 3) with matching batch dims -> (..., N). Computed in chunks
-    of `chunk` query points so memory stays at O(batch x chunk x M). Differentiable.
+    query (..., N, 3), reference (..., M, 3) with matching batch dims -> (..., N) int64. Memory stays at
+    O(batch x chunk x M).
     """
-    parts = []
-    for start in range(0, query.shape[-2], chunk):
-        q = query[..., start : start + chunk, :]
-        d2 = (
-            (q * q).sum(-1)[..., :, None]
-            + (reference * reference).sum(-1)[..., None, :]
-            - 2 * q @ reference.transpose(-1, -2)
-        )
-        parts.append(d2.min(dim=-1).values.clamp_min(0))
-    return torch.cat(parts, dim=-1)
+    with torch.no_grad():
+        ref_sq = (reference * reference).sum(-1)[..., None, :]
+        parts = []
+        for start in range(0, query.shape[-2], chunk):
+            q = query[..., start : start + chunk, :]
+            # |q|^2 is constant per row, so argmin(|r|^2 - 2 q.r) is the nearest point.
+            parts.append((ref_sq - 2 * q @ reference.transpose(-1, -2)).argmin(dim=-1))
+        return torch.cat(parts, dim=-1)
+
+
+def nearest_sq_dist(query: torch.Tensor, reference: torch.Tensor, chunk: int = 1024) -> torch.Tensor:
+    """Squared distance from every query point to its nearest reference point: (..., N) [m^2].
+
+    Differentiable: the gradient flows through the matched pairs only (as through a min), so the backward
+    pass costs O(N), not O(N x M).
+    """
+    idx = nearest_neighbours(query, reference, chunk)
+    matched = torch.gather(reference, -2, idx[..., None].expand(idx.shape + (3,)))
+    return ((query - matched) ** 2).sum(-1)
 
 
 def chamfer(
-    a: torch.Tensor, b: torch.Tensor, two_way: bool = True, squared: bool = True, chunk: int = 4096
+    a: torch.Tensor, b: torch.Tensor, two_way: bool = True, squared: bool = True, chunk: int = 1024
 ) -> torch.Tensor:
     """Chamfer distance between clouds a (..., N, 3) and b (..., M, 3) -> (...).
 
