@@ -1,0 +1,104 @@
+"""From a planned tool trajectory (dough frame) to a checked, smoothed Panda joint trajectory.
+
+tool poses X_t (dough frame) -> base frame through the dough pose from perception -> flange poses through
+the grasp transform -> IK (seeded, one branch) -> Ruckig smoothing -> dense limit and workspace checks.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from toolgen_executor.kinematics import IKConfig, PandaKinematics
+from toolgen_executor.safety import LimitReport, LimitViolationError, WorkspaceBox, check_samples
+from toolgen_executor.smoothing import JointTrajectory, SmoothingConfig, smooth_waypoints
+
+
+class InvalidTrajectoryError(ValueError):
+    """The tool pose trajectory is empty, non-finite or not made of rigid transforms."""
+
+
+@dataclass(frozen=True)
+class ExecutorConfig:
+    smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
+    ik: IKConfig = field(default_factory=IKConfig)
+    workspace: WorkspaceBox = field(default_factory=WorkspaceBox)
+    tracking_abort_m: float = 0.03  # tool position error (commanded vs measured) that aborts execution
+    end_link: str = "panda_link8"  # the frame the grasp transform is expressed in
+
+
+@dataclass
+class ExecutionPlan:
+    """flange_targets (N, 4, 4) and q_waypoints (N, 7) per tool waypoint; trajectory at the control rate;
+    tool_positions (K, 3) [m] of every sample in the base frame; report of the dense checks; timings [s]."""
+
+    flange_targets: np.ndarray
+    q_waypoints: np.ndarray
+    trajectory: JointTrajectory
+    tool_positions: np.ndarray
+    report: LimitReport
+    timings: dict[str, float]
+
+
+def validate_poses(poses, name: str = "tool_poses") -> np.ndarray:
+    """(N, 4, 4) rigid transforms, N >= 1, finite; raises InvalidTrajectoryError."""
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4) or len(poses) == 0:
+        raise InvalidTrajectoryError(f"{name}: expected a non-empty (N, 4, 4) array, got shape {poses.shape}")
+    if not np.isfinite(poses).all():
+        raise InvalidTrajectoryError(f"{name}: contains NaN/inf")
+    R = poses[:, :3, :3]
+    orthogonality = np.abs(R @ R.transpose(0, 2, 1) - np.eye(3)).max(axis=(1, 2))
+    bad = np.flatnonzero((orthogonality > 1e-5) | (np.linalg.det(R) < 0) | np.any(poses[:, 3] != [0, 0, 0, 1], axis=1))
+    if bad.size:
+        raise InvalidTrajectoryError(f"{name}: pose {int(bad[0])} is not a rigid transform")
+    return poses
+
+
+def tool_to_flange_targets(tool_poses, dough_in_base, tool_in_flange) -> np.ndarray:
+    """Flange poses in the base frame: base_T_flange = base_T_dough @ dough_T_tool @ (flange_T_tool)^-1."""
+    return dough_in_base @ tool_poses @ np.linalg.inv(tool_in_flange)
+
+
+class TrajectoryPlanner:
+    """Holds the kinematic chain (built once) and turns tool trajectories into execution plans."""
+
+    def __init__(self, config: ExecutorConfig | None = None):
+        self.config = config or ExecutorConfig()
+        self.kinematics = PandaKinematics(self.config.end_link)
+
+    def tool_positions(self, q: np.ndarray, tool_in_flange: np.ndarray) -> np.ndarray:
+        """(K, 7) joint samples -> (K, 3) tool-origin positions in the base frame."""
+        return (self.kinematics.fk(q) @ tool_in_flange)[:, :3, 3]
+
+    def plan(self, tool_poses, dough_in_base, tool_in_flange, q_current) -> ExecutionPlan:
+        """Raises InvalidTrajectoryError, UnreachableError (with waypoint indices) or LimitViolationError."""
+        timings = {}
+        start = time.perf_counter()
+        tool_poses = validate_poses(tool_poses)
+        dough_in_base = validate_poses(np.asarray(dough_in_base)[None], "dough_in_base")[0]
+        tool_in_flange = validate_poses(np.asarray(tool_in_flange)[None], "tool_in_flange")[0]
+        q_current = np.asarray(q_current, dtype=np.float64)
+        if q_current.shape != (7,) or not np.isfinite(q_current).all():
+            raise InvalidTrajectoryError(f"q_current: expected 7 finite joint positions, got {q_current}")
+        targets = tool_to_flange_targets(tool_poses, dough_in_base, tool_in_flange)
+        q_waypoints = self.kinematics.solve_ik_strict(targets, q_current, self.config.ik)
+        timings["ik_s"] = time.perf_counter() - start
+
+        start = time.perf_counter()
+        trajectory = smooth_waypoints(q_waypoints, q_current, self.config.smoothing)
+        timings["smoothing_s"] = time.perf_counter() - start
+
+        start = time.perf_counter()
+        positions = self.tool_positions(trajectory.q, tool_in_flange)
+        report = check_samples(
+            trajectory.q, trajectory.dq, trajectory.ddq, trajectory.jerk, positions, self.config.workspace,
+            limit_scale=self.config.smoothing.limit_scale,
+        )  # fmt: skip
+        timings["checks_s"] = time.perf_counter() - start
+        if report.first_violation:
+            raise LimitViolationError(report.first_violation)
+        timings["total_s"] = timings["ik_s"] + timings["smoothing_s"] + timings["checks_s"]
+        return ExecutionPlan(targets, q_waypoints, trajectory, positions, report, timings)

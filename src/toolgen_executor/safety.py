@@ -1,0 +1,96 @@
+"""Safety checks as pure functions over streamed samples. None of them clips: they report.
+
+All arrays are (K, 7) joint samples [rad, rad/s, rad/s^2, rad/s^3] or (K, 3) tool positions [m] in the
+robot base frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from toolgen_executor.kinematics import DDDQ_MAX, DDQ_MAX, DQ_MAX, Q_MAX, Q_MIN
+
+
+class LimitViolationError(RuntimeError):
+    """A sample leaves the joint, velocity, acceleration, jerk or workspace limits."""
+
+
+class TrackingError(RuntimeError):
+    """The measured state is too far from the commanded one."""
+
+
+@dataclass(frozen=True)
+class WorkspaceBox:
+    """Axis-aligned box [m] in the robot base frame that the tool origin must stay in."""
+
+    minimum: tuple[float, float, float] = (0.15, -0.6, 0.0)
+    maximum: tuple[float, float, float] = (0.85, 0.6, 0.8)
+
+
+@dataclass(frozen=True)
+class LimitReport:
+    """Worst |value| / limit per quantity over all samples (<= 1 means within) and the first offender."""
+
+    joint_position: float
+    velocity: float
+    acceleration: float
+    jerk: float
+    workspace: float
+    first_violation: str | None
+
+    @property
+    def worst(self) -> float:
+        return max(self.joint_position, self.velocity, self.acceleration, self.jerk, self.workspace)
+
+
+def joint_position_ratio(q: np.ndarray) -> np.ndarray:
+    """Per sample: how far into the joint range, 1 at a limit, > 1 outside. (K,)"""
+    centre, half = (Q_MAX + Q_MIN) / 2, (Q_MAX - Q_MIN) / 2
+    return np.max(np.abs(q - centre) / half, axis=1)
+
+
+def derivative_ratio(values: np.ndarray, limits: np.ndarray) -> np.ndarray:
+    """Per sample: max over joints of |value| / limit. (K,)"""
+    return np.max(np.abs(values) / limits, axis=1)
+
+
+def workspace_ratio(positions: np.ndarray, box: WorkspaceBox) -> np.ndarray:
+    """Per sample: 1 on the box surface, > 1 outside. (K,)"""
+    lo, hi = np.asarray(box.minimum), np.asarray(box.maximum)
+    centre, half = (hi + lo) / 2, (hi - lo) / 2
+    return np.max(np.abs(positions - centre) / half, axis=1)
+
+
+def check_samples(
+    q, dq, ddq, jerk, tool_positions, box: WorkspaceBox, limit_scale: float = 1.0, tolerance: float = 1e-6
+) -> LimitReport:
+    """Check every sample against Franka's limits (velocity/acceleration/jerk scaled by `limit_scale`)
+    and the workspace box; ratios above 1 + tolerance are violations."""
+    ratios = {
+        "joint_position": joint_position_ratio(q),
+        "velocity": derivative_ratio(dq, DQ_MAX * limit_scale),
+        "acceleration": derivative_ratio(ddq, DDQ_MAX * limit_scale),
+        "jerk": derivative_ratio(jerk, DDDQ_MAX * limit_scale),
+        "workspace": workspace_ratio(tool_positions, box),
+    }
+    first = None
+    for name, r in ratios.items():
+        bad = np.flatnonzero(r > 1 + tolerance)
+        if bad.size and first is None:
+            first = f"{name} limit exceeded at sample {int(bad[0])} (ratio {r[bad[0]]:.3f})"
+    return LimitReport(**{k: float(v.max()) for k, v in ratios.items()}, first_violation=first)
+
+
+def fresh_samples(sample_times: np.ndarray, now: float) -> np.ndarray:
+    """Indices of samples whose timestamp has not passed yet (stale ones are dropped, never sent late)."""
+    return np.flatnonzero(np.asarray(sample_times) >= now)
+
+
+def check_tracking(commanded: np.ndarray, measured: np.ndarray, threshold: float) -> float:
+    """Return the tracking error |commanded - measured| (same units as inputs); raise TrackingError above threshold."""
+    error = float(np.linalg.norm(np.asarray(commanded) - np.asarray(measured)))
+    if error > threshold:
+        raise TrackingError(f"tracking error {error:.4f} exceeds the abort threshold {threshold:.4f}")
+    return error
