@@ -10,11 +10,16 @@ import time
 class NodeProcess:
     """A node started with `python -m module`; output collected to a file for assertions."""
 
-    def __init__(self, module: str, *args: str, log_path):
+    def __init__(self, module: str, *args: str, log_path, env: dict | None = None):
+        """module: a dotted module name (run with -m) or the path of a .py script; env: extra variables."""
         self.log_path = log_path
         self._log = open(log_path, "wb")
+        target = [module] if module.endswith(".py") else ["-m", module]
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", module, *args], stdout=self._log, stderr=subprocess.STDOUT, env=dict(os.environ)
+            [sys.executable, *target, *args],
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            env={**os.environ, **(env or {})},
         )
 
     def output(self) -> str:

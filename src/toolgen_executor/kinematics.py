@@ -145,9 +145,7 @@ class PandaKinematics:
         targets = np.asarray(targets, dtype=np.float64)
         q_seed = np.asarray(q_seed, dtype=np.float64)
         rng = np.random.default_rng(config.random_seed)
-        seeds = np.clip(
-            q_seed + rng.normal(scale=config.seed_std_rad, size=(config.num_seeds - 1, 7)), Q_MIN, Q_MAX
-        )
+        seeds = np.clip(q_seed + rng.normal(scale=config.seed_std_rad, size=(config.num_seeds - 1, 7)), Q_MIN, Q_MAX)
         solutions, converged = self._solve(targets, np.vstack([q_seed, seeds]), config)
         chosen = np.empty((len(targets), 7))
         previous = q_seed
@@ -155,7 +153,9 @@ class PandaKinematics:
             in_limits = ((solutions[i] >= Q_MIN - 1e-9) & (solutions[i] <= Q_MAX + 1e-9)).all(axis=1)
             ok = converged[i] & in_limits
             if not ok.any():  # retry from the previous solution (and perturbations of it)
-                local, local_ok = self._solve(targets[i : i + 1], np.vstack([previous, seeds - q_seed + previous]), config)
+                local, local_ok = self._solve(
+                    targets[i : i + 1], np.vstack([previous, seeds - q_seed + previous]), config
+                )
                 in_limits = ((local[0] >= Q_MIN - 1e-9) & (local[0] <= Q_MAX + 1e-9)).all(axis=1)
                 solutions_i, ok = local[0], local_ok[0] & in_limits
             else:

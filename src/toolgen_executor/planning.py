@@ -39,6 +39,7 @@ class ExecutionPlan:
     trajectory: JointTrajectory
     tool_positions: np.ndarray
     report: LimitReport
+    smoothing: SmoothingConfig
     timings: dict[str, float]
 
 
@@ -73,8 +74,20 @@ class TrajectoryPlanner:
         """(K, 7) joint samples -> (K, 3) tool-origin positions in the base frame."""
         return (self.kinematics.fk(q) @ tool_in_flange)[:, :3, 3]
 
-    def plan(self, tool_poses, dough_in_base, tool_in_flange, q_current) -> ExecutionPlan:
-        """Raises InvalidTrajectoryError, UnreachableError (with waypoint indices) or LimitViolationError."""
+    def plan(
+        self,
+        tool_poses,
+        dough_in_base,
+        tool_in_flange,
+        q_current,
+        dq_current=None,
+        ddq_current=None,
+        smoothing: SmoothingConfig | None = None,
+    ) -> ExecutionPlan:
+        """Plan from the arm's state (q, and dq, ddq when it is moving: a preempted goal) through the tool
+        poses. `smoothing` overrides the configured one for this plan. Raises InvalidTrajectoryError,
+        UnreachableError (with waypoint indices) or LimitViolationError."""
+        smoothing = smoothing or self.config.smoothing
         timings = {}
         start = time.perf_counter()
         tool_poses = validate_poses(tool_poses)
@@ -88,17 +101,17 @@ class TrajectoryPlanner:
         timings["ik_s"] = time.perf_counter() - start
 
         start = time.perf_counter()
-        trajectory = smooth_waypoints(q_waypoints, q_current, self.config.smoothing)
+        trajectory = smooth_waypoints(q_waypoints, q_current, smoothing, dq_current, ddq_current)
         timings["smoothing_s"] = time.perf_counter() - start
 
         start = time.perf_counter()
         positions = self.tool_positions(trajectory.q, tool_in_flange)
         report = check_samples(
             trajectory.q, trajectory.dq, trajectory.ddq, trajectory.jerk, positions, self.config.workspace,
-            limit_scale=self.config.smoothing.limit_scale,
+            limit_scale=smoothing.limit_scale,
         )  # fmt: skip
         timings["checks_s"] = time.perf_counter() - start
         if report.first_violation:
             raise LimitViolationError(report.first_violation)
         timings["total_s"] = timings["ik_s"] + timings["smoothing_s"] + timings["checks_s"]
-        return ExecutionPlan(targets, q_waypoints, trajectory, positions, report, timings)
+        return ExecutionPlan(targets, q_waypoints, trajectory, positions, report, smoothing, timings)

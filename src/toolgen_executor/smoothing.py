@@ -68,10 +68,11 @@ def waypoint_velocities(waypoints: np.ndarray, config: SmoothingConfig) -> np.nd
     return v / np.maximum(scale, 1.0)
 
 
-def _segment(otg, start_q, start_dq, target_q, target_dq, config, minimum_duration):
+def _segment(otg, start_q, start_dq, target_q, target_dq, config, minimum_duration, start_ddq=None):
     v_max, a_max, j_max = config.limits
     inp = InputParameter(7)
-    inp.current_position, inp.current_velocity, inp.current_acceleration = start_q, start_dq, np.zeros(7)
+    inp.current_position, inp.current_velocity = start_q, start_dq
+    inp.current_acceleration = np.zeros(7) if start_ddq is None else np.clip(start_ddq, -a_max, a_max)
     inp.target_position, inp.target_velocity, inp.target_acceleration = target_q, target_dq, np.zeros(7)
     inp.max_velocity, inp.max_acceleration, inp.max_jerk = v_max, a_max, j_max
     if minimum_duration is not None:
@@ -102,14 +103,18 @@ def _sample(segments, config: SmoothingConfig):
     return t, q, dq, ddq, jerk, ends
 
 
-def smooth_waypoints(waypoints: np.ndarray, q_start: np.ndarray, config: SmoothingConfig | None = None):
-    """Plan from the robot's state q_start (at rest) to waypoint 0 (time-optimal approach), then through
-    waypoints 1..N-1 one every `waypoint_period_s`, ending at rest. waypoints (N, 7) [rad]."""
+def smooth_waypoints(
+    waypoints: np.ndarray, q_start: np.ndarray, config: SmoothingConfig | None = None, dq_start=None, ddq_start=None
+):
+    """Plan from the robot's state (q_start; dq_start, ddq_start default to rest) to waypoint 0 (time-optimal
+    approach), then through waypoints 1..N-1 one every `waypoint_period_s`, ending at rest. waypoints (N, 7)."""
     config = config or SmoothingConfig()
     waypoints = np.asarray(waypoints, dtype=np.float64)
     velocities = waypoint_velocities(waypoints, config)
     otg = Ruckig(7)
-    segments = [_segment(otg, np.asarray(q_start, float), np.zeros(7), waypoints[0], velocities[0], config, None)]
+    dq_start = np.zeros(7) if dq_start is None else np.asarray(dq_start, float)
+    approach = _segment(otg, np.asarray(q_start, float), dq_start, waypoints[0], velocities[0], config, None, ddq_start)
+    segments = [approach]
     stretched = []
     for k in range(len(waypoints) - 1):
         seg = _segment(

@@ -1,0 +1,207 @@
+"""The executor node in its own process, a stand-in robot echoing commands, an action client here."""
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from rclpy.action import ActionClient
+from rclpy.executors import SingleThreadedExecutor
+from scipy.spatial.transform import Rotation
+from sensor_msgs.msg import JointState
+from toolgen_interfaces.action import ExecuteToolTrajectory
+
+from node_process import NodeProcess
+from toolgen_common.ros_conversions import matrix_to_pose, matrix_to_transform
+from toolgen_common.ros_env import lease_free_domain
+from toolgen_executor.kinematics import DDQ_MAX, DQ_MAX, Q_READY, PandaKinematics
+
+R = ExecuteToolTrajectory.Result
+LIMIT_SCALE = 0.5
+TOOL_IN_FLANGE = np.eye(4)
+TOOL_IN_FLANGE[:3, 3] = [0, 0, 0.15]
+DOUGH_IN_BASE = np.eye(4)
+DOUGH_IN_BASE[:3, 3] = [0.45, 0.0, 0.02]
+
+
+def tool_path(n=51):
+    """Tool poses (dough frame) of a reachable sweep around the ready pose."""
+    F0 = PandaKinematics().fk(Q_READY)
+    poses = []
+    for t in range(n):
+        F = F0.copy()
+        F[:3, 3] += [0.08 * np.sin(t / (n - 1) * np.pi), 0.1 * t / (n - 1) - 0.05, -0.08 * t / (n - 1)]
+        F[:3, :3] = Rotation.from_euler("z", 0.4 * t / (n - 1)).as_matrix() @ F0[:3, :3]
+        poses.append(np.linalg.inv(DOUGH_IN_BASE) @ F @ TOOL_IN_FLANGE)
+    return poses
+
+
+def make_goal(poses=None, period=0.1, dough=DOUGH_IN_BASE):
+    goal = ExecuteToolTrajectory.Goal()
+    for T in tool_path() if poses is None else poses:
+        stamped = PoseStamped(pose=matrix_to_pose(T))
+        stamped.header.frame_id = "dough"
+        goal.tool_poses.append(stamped)
+    goal.tool_to_flange = matrix_to_transform(TOOL_IN_FLANGE)
+    goal.dough_in_base.header.frame_id = "panda_link0"
+    goal.dough_in_base.pose = matrix_to_pose(dough)
+    goal.waypoint_period = period
+    return goal
+
+
+class Client:
+    """An action client and a /joint_command recorder, spun in a background thread."""
+
+    def __init__(self):
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("executor_test_client", context=self.context)
+        self.action = ActionClient(self.node, ExecuteToolTrajectory, "/execute_tool_trajectory")
+        self.commands = []
+        self.node.create_subscription(JointState, "joint_command", self._record, 100)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+        assert self.action.wait_for_server(timeout_sec=30)
+
+    def _record(self, msg):
+        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        self.commands.append((stamp, np.array(msg.position), np.array(msg.velocity)))
+
+    def send(self, goal):
+        feedback = []
+        handle = self._wait(self.action.send_goal_async(goal, feedback_callback=lambda f: feedback.append(f.feedback)))
+        assert handle.accepted
+        return handle, feedback
+
+    @staticmethod
+    def _wait(future, timeout=60.0):
+        deadline = time.monotonic() + timeout
+        while not future.done():
+            assert time.monotonic() < deadline, "timed out"
+            time.sleep(0.01)
+        return future.result()
+
+    def result(self, handle, timeout=60.0):
+        return self._wait(handle.get_result_async(), timeout).result
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+
+@pytest.fixture(scope="module")
+def graph(tmp_path_factory):
+    logs = tmp_path_factory.mktemp("executor")
+    robot = NodeProcess(
+        str(Path(__file__).parents[1] / "echo_robot.py"), *map(str, Q_READY), log_path=logs / "robot.log"
+    )
+    executor = NodeProcess(
+        "toolgen_executor.node", "--ros-args", "-p", f"limit_scale:={LIMIT_SCALE}", log_path=logs / "executor.log"
+    )
+    robot.wait_for_output("echo robot ready")
+    executor.wait_for_output("serving /execute_tool_trajectory")
+    client = Client()
+    yield client, executor
+    client.close()
+    assert executor.stop() == 0, executor.output()
+    robot.stop()
+
+
+def test_executes_with_feedback_per_waypoint(graph):
+    client, _ = graph
+    handle, feedback = client.send(make_goal())
+    result = client.result(handle)
+    assert result.error_code == R.OK and result.success, result.message
+    time.sleep(0.5)  # feedback travels on its own topic and may trail the result
+    print("tracking", [round(f.tracking_error * 1000, 1) for f in feedback])
+    indices = [f.waypoint_index for f in feedback]
+    assert indices == list(range(51))
+    assert max(f.tracking_error for f in feedback) < 0.01
+
+
+def test_cancel_brings_the_arm_to_rest_within_limits(graph):
+    client, _ = graph
+    client.commands.clear()
+    handle, _ = client.send(make_goal())
+    time.sleep(1.5)
+    client._wait(handle.cancel_goal_async())
+    result = client.result(handle)
+    assert result.error_code == R.CANCELED, result.message
+    t, q, dq = (np.array(x) for x in zip(*client.commands, strict=True))
+    assert np.abs(dq[-1]).max() < 1e-6  # at rest
+    assert np.all(np.abs(dq) <= DQ_MAX * LIMIT_SCALE + 1e-6)
+    # No jump: between consecutive commands (stamped with their planned times) the velocity changes no
+    # faster than the scaled acceleration limit allows (1 % slack for the finite difference).
+    dt = np.diff(t)
+    assert dt.min() > 0  # stale samples may be skipped, never reordered
+    ratio = (np.abs(np.diff(dq, axis=0)) / dt[:, None] / (DDQ_MAX * LIMIT_SCALE)).max(axis=1)
+    assert ratio.max() <= 1.01, (ratio.max(), int(ratio.argmax()), len(ratio))
+
+
+def test_new_goal_preempts_the_running_one(graph):
+    client, _ = graph
+    first, _ = client.send(make_goal())
+    time.sleep(1.0)
+    second, _ = client.send(make_goal(period=0.05))
+    assert client.result(first).error_code == R.PREEMPTED
+    result = client.result(second)
+    assert result.error_code == R.OK, result.message
+
+
+def test_malformed_goals_get_clear_errors_and_the_node_keeps_serving(graph):
+    client, executor = graph
+    short = make_goal(poses=tool_path()[:50])
+    result = client.result(client.send(short)[0])
+    assert result.error_code == R.INVALID_TRAJECTORY and "expected 51 tool poses" in result.message
+
+    bad_quaternion = make_goal()
+    bad_quaternion.tool_poses[7].pose.orientation.w = 3.0
+    result = client.result(client.send(bad_quaternion)[0])
+    assert result.error_code == R.INVALID_TRAJECTORY and "tool_poses[7]: quaternion norm" in result.message
+
+    nan = make_goal()
+    nan.tool_poses[3].pose.position.x = float("nan")
+    result = client.result(client.send(nan)[0])
+    assert result.error_code == R.INVALID_TRAJECTORY and "NaN" in result.message
+
+    far = DOUGH_IN_BASE.copy()
+    far[:3, 3] = [0.45, 0.0, 1.5]  # the whole path 1.5 m higher: out of reach from waypoint 0 on
+    result = client.result(client.send(make_goal(dough=far))[0])
+    assert result.error_code == R.UNREACHABLE and "#0:" in result.message
+
+    result = client.result(client.send(make_goal(period=0.05))[0])
+    assert result.error_code == R.OK, result.message
+    assert executor.proc.poll() is None
+
+
+def test_no_robot_state_is_reported(tmp_path):
+    with lease_free_domain() as domain:  # a domain of its own: nobody publishes joint_states there
+        lonely = NodeProcess(
+            "toolgen_executor.node", "--ros-args", "-p", "joint_state_timeout_s:=0.5",
+            log_path=tmp_path / "e.log", env={"ROS_DOMAIN_ID": str(domain.domain_id)},
+        )  # fmt: skip
+        context = rclpy.Context()
+        try:
+            lonely.wait_for_output("serving")
+            rclpy.init(context=context, domain_id=domain.domain_id)
+            node = rclpy.create_node("lonely_client", context=context)
+            action = ActionClient(node, ExecuteToolTrajectory, "/execute_tool_trajectory")
+            executor = SingleThreadedExecutor(context=context)
+            executor.add_node(node)
+            assert action.wait_for_server(timeout_sec=30)
+            time.sleep(1.0)  # let the server discover this client's reply readers too (DDS discovery is per side)
+            future = action.send_goal_async(make_goal())
+            executor.spin_until_future_complete(future, timeout_sec=30)
+            result_future = future.result().get_result_async()
+            executor.spin_until_future_complete(result_future, timeout_sec=30)
+            result = result_future.result().result
+            assert result.error_code == R.NO_ROBOT_STATE and "no joint_states" in result.message
+        finally:
+            context.try_shutdown()
+            lonely.stop()
