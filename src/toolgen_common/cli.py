@@ -83,11 +83,40 @@ def _cmd_align(args) -> int:
     return 0
 
 
+def _cmd_execute(args) -> int:
+    from toolgen_executor.kinematics import Q_READY
+    from toolgen_executor.offline import load_tool_poses, plot_plan, pose_matrix, summary
+    from toolgen_executor.planning import ExecutorConfig, TrajectoryPlanner
+    from toolgen_executor.smoothing import SmoothingConfig
+
+    if not args.dry_run:
+        print("toolgen execute: only --dry-run exists offline; on a robot send the action to the executor node "
+              "(`toolgen launch executor`)", file=sys.stderr)  # fmt: skip
+        return 2
+    smoothing = SmoothingConfig(
+        waypoint_period_s=args.period, control_rate_hz=args.rate, limit_scale=args.limit_scale,
+        stop_at_waypoints=args.stop_at_waypoints,
+    )  # fmt: skip
+    planner = TrajectoryPlanner(ExecutorConfig(smoothing=smoothing))
+    q_start = Q_READY if args.q_start is None else [float(v) for v in args.q_start]
+    plan = planner.plan(
+        load_tool_poses(args.poses), pose_matrix(args.dough_in_base), pose_matrix(args.tool_in_flange), q_start
+    )
+    if args.plot:
+        plot_plan(plan, args.plot)
+    print(json.dumps(summary(plan), indent=2))
+    return 0
+
+
 def _cmd_bench(args) -> int:
     if args.target == "pose-opt":
         from toolgen_planner.bench_pose_opt import run_benchmark
 
         report = run_benchmark(problems=args.problems, fast_repeats=args.repeats)
+    else:
+        from toolgen_executor.offline import run_benchmark
+
+        report = run_benchmark(repeats=max(args.repeats, 3))
     print(json.dumps(report, indent=2 if not args.json else None))
     return 0
 
@@ -139,8 +168,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--horizon", type=int, default=50, help="H (the generated file must hold H+1 clouds)")
     p.set_defaults(func=_cmd_align)
 
+    p = sub.add_parser("execute", help="IK + Ruckig smoothing + checks of a tool trajectory for the Panda")
+    p.add_argument("--poses", required=True, help="poses.json from `toolgen align` (tool_poses, dough frame) or .npy")
+    p.add_argument("--dry-run", action="store_true", help="plan and check only (no robot)")
+    p.add_argument("--plot", help="PNG of joint positions, velocities, accelerations and jerks with their limits")
+    p.add_argument("--dough-in-base", nargs="+", default=["0.45", "0", "0.02"], metavar="V",
+                   help="dough frame in panda_link0: x y z [qx qy qz qw] (default 0.45 0 0.02)")  # fmt: skip
+    p.add_argument("--tool-in-flange", nargs="+", default=["0", "0", "0.15"], metavar="V",
+                   help="tool frame in the flange frame: x y z [qx qy qz qw] (default 0 0 0.15)")  # fmt: skip
+    p.add_argument("--q-start", nargs=7, metavar="Q", help="start joint positions [rad] (default: ready pose)")
+    p.add_argument("--period", type=float, default=0.5, help="seconds between waypoints")
+    p.add_argument("--rate", type=float, default=100.0, help="control rate [Hz]")
+    p.add_argument("--limit-scale", type=float, default=0.5, help="share of Franka's vel/acc/jerk limits")
+    p.add_argument("--stop-at-waypoints", action="store_true")
+    p.set_defaults(func=_cmd_execute)
+
     p = sub.add_parser("bench", help="benchmarks that print JSON")
-    p.add_argument("target", choices=["pose-opt"])
+    p.add_argument("target", choices=["pose-opt", "executor"])
     p.add_argument("--json", action="store_true", help="one-line JSON (default: indented)")
     p.add_argument("--problems", type=int, default=3, help="number of synthetic problems")
     p.add_argument("--repeats", type=int, default=3, help="timed runs of the fast optimiser per problem")
@@ -156,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (FileNotFoundError, ValueError, TimeoutError) as exc:
+    except (FileNotFoundError, ValueError, TimeoutError, RuntimeError) as exc:
         print(f"toolgen {args.command}: {exc}", file=sys.stderr)
         return 2
 

@@ -6,7 +6,9 @@ Now:
    /plan_tool_trajectory, and a corrupted request shows the validation path. No trained ToolGen weights
    exist yet, so the planner answers MODEL_NOT_LOADED; the demo prints that answer as it is;
 2. sequential pose optimisation (the non-learned half of ToolGen) aligns a tool to a synthetic generated
-   trajectory whose true poses are known, and the demo prints the pose errors and the timings.
+   trajectory whose true poses are known, and the demo prints the pose errors and the timings;
+3. the executor pipeline (Panda IK, Ruckig smoothing, dense limit checks) plans a reachable 51-waypoint
+   tool sweep and plots it against the limits.
 """
 
 from __future__ import annotations
@@ -59,6 +61,18 @@ def align_known_problem(out: Path) -> dict:
     }
 
 
+def plan_tool_sweep(out: Path) -> dict:
+    """Offline executor run on a reachable tool sweep near the ready pose; writes executor.png."""
+    from toolgen_executor.kinematics import Q_READY
+    from toolgen_executor.offline import demo_tool_path, plot_plan, summary
+    from toolgen_executor.planning import TrajectoryPlanner
+
+    planner = TrajectoryPlanner()
+    plan = planner.plan(*demo_tool_path(planner), Q_READY)
+    plot_plan(plan, out / "executor.png")
+    return summary(plan)
+
+
 def run_demo(out_dir: str = "out/demo") -> int:
     from toolgen_planner.client import PlanRequestSpec, build_request, call_plan_service, response_summary
 
@@ -95,6 +109,8 @@ def run_demo(out_dir: str = "out/demo") -> int:
 
     print("[demo] step 4: sequential pose optimisation on a synthetic generated trajectory (known poses)")
     results["alignment"] = align_known_problem(out)
+    print("[demo] step 5: executor dry run: Panda IK + Ruckig smoothing + limit checks of a 51-waypoint tool sweep")
+    results["executor"] = plan_tool_sweep(out)
     (out / "responses.json").write_text(json.dumps(results, indent=2) + "\n")
     valid, nan = results["valid_request"], results["nan_request"]
     print("\n[demo] what ran: setup, the launcher, a real planner node process, two service calls over DDS")
@@ -109,7 +125,12 @@ def run_demo(out_dir: str = "out/demo") -> int:
     )
     print("[demo]   (lambda_r = 0.1 trades exact rotation tracking for smaller motions, as in the paper;")
     print("[demo]    the time includes first-call warm-up)")
-    print("[demo] not run yet: ToolGen generation (no trained weights in this build), the simulator and the")
-    print("[demo]              executor; the planner produced no trajectory for the dough request.")
-    print(f"[demo] files: {out}/observation.npy goal.npy tool.npy responses.json alignment_poses.npy")
+    e, et = results["executor"], results["executor"]["timings_s"]
+    print(
+        f"[demo] executor dry run: IK {et['ik_s']:.2f} s + smoothing {et['smoothing_s']:.3f} s, "
+        f"{e['duration_s']:.1f} s of motion, worst limit ratio {e['worst_limit_ratio']:.3f} (<= 1 is within limits)"
+    )
+    print("[demo] not run yet: ToolGen generation (no trained weights in this build) and the simulator; the")
+    print("[demo]              planner produced no trajectory for the dough request, so nothing was executed.")
+    print(f"[demo] files: {out}/observation.npy goal.npy tool.npy responses.json alignment_poses.npy executor.png")
     return 0 if launcher_status == 0 and nan["error_name"] == "NAN_IN_CLOUD" else 1

@@ -45,6 +45,8 @@ class LaunchConfig:
 # Graphs known by name. Each capability that adds a node adds it here.
 BUILTIN_GRAPHS: dict[str, tuple[NodeSpec, ...]] = {
     "planner": (NodeSpec("planner", "toolgen_planner.node"),),
+    "executor": (NodeSpec("executor", "toolgen_executor.node"),),
+    "planner_executor": (NodeSpec("planner", "toolgen_planner.node"), NodeSpec("executor", "toolgen_executor.node")),
 }
 
 
