@@ -25,6 +25,7 @@ TOOL_IN_FLANGE = np.eye(4)
 TOOL_IN_FLANGE[:3, 3] = [0, 0, 0.15]
 DOUGH_IN_BASE = np.eye(4)
 DOUGH_IN_BASE[:3, 3] = [0.45, 0.0, 0.02]
+ECHO_ROBOT = Path(__file__).parents[1] / "echo_robot.py"
 
 
 def tool_path(n=51):
@@ -205,3 +206,57 @@ def test_no_robot_state_is_reported(tmp_path):
         finally:
             context.try_shutdown()
             lonely.stop()
+
+
+@pytest.mark.parametrize("mode", ["cartesian", "joint_trajectory"])
+def test_controller_output_modes(mode, tmp_path):
+    """Cartesian goals every waypoint period, or one JointTrajectory for a JointTrajectoryController."""
+    from trajectory_msgs.msg import JointTrajectory
+
+    with lease_free_domain() as domain:
+        env = {"ROS_DOMAIN_ID": str(domain.domain_id)}
+        robot = NodeProcess(str(ECHO_ROBOT), *map(str, Q_READY), log_path=tmp_path / "robot.log", env=env)
+        node = NodeProcess(
+            "toolgen_executor.node", "--ros-args", "-p", f"output_mode:={mode}",
+            "-p", "tracking_abort_m:=10.0",  # the stand-in robot follows joint_command only
+            log_path=tmp_path / "executor.log", env=env,
+        )  # fmt: skip
+        context = rclpy.Context()
+        try:
+            robot.wait_for_output("echo robot ready")
+            node.wait_for_output(f"output {mode}")
+            rclpy.init(context=context, domain_id=domain.domain_id)
+            client_node = rclpy.create_node("mode_client", context=context)
+            received = []
+            if mode == "cartesian":
+                client_node.create_subscription(PoseStamped, "cartesian_goal", received.append, 100)
+            else:
+                client_node.create_subscription(JointTrajectory, "joint_trajectory", received.append, 10)
+            action = ActionClient(client_node, ExecuteToolTrajectory, "/execute_tool_trajectory")
+            executor = SingleThreadedExecutor(context=context)
+            executor.add_node(client_node)
+            assert action.wait_for_server(timeout_sec=30)
+            time.sleep(1.0)
+            future = action.send_goal_async(make_goal(period=0.05))
+            executor.spin_until_future_complete(future, timeout_sec=30)
+            result_future = future.result().get_result_async()
+            executor.spin_until_future_complete(result_future, timeout_sec=60)
+            assert result_future.result().result.error_code == R.OK
+            deadline = time.monotonic() + 2
+            while time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.05)
+            if mode == "cartesian":
+                assert len(received) == 51 and {m.header.frame_id for m in received} == {"panda_link0"}
+                expected = DOUGH_IN_BASE @ tool_path()[-1] @ np.linalg.inv(TOOL_IN_FLANGE)
+                last = received[-1].pose.position
+                np.testing.assert_allclose([last.x, last.y, last.z], expected[:3, 3], atol=1e-6)
+            else:
+                assert len(received) == 1 and len(received[0].points) == 51
+                times = [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in received[0].points]
+                # interior waypoints 0.05 s apart (first and last segment may stretch: they start/end at rest)
+                np.testing.assert_allclose(np.diff(times)[1:-1], 0.05, atol=0.011)
+                assert np.all(np.diff(times) > 0)
+        finally:
+            context.try_shutdown()
+            node.stop()
+            robot.stop()
