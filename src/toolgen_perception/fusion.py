@@ -1,0 +1,286 @@
+"""Multi-camera fusion into the dough and tool clouds ToolGen needs (the paper's real-world pipeline).
+
+per-camera clouds (camera frames) -> base frame through the rig extrinsics -> crop to the workspace ->
+ICP refinement of every camera against the reference camera (point-to-plane, coarse to fine) -> table
+plane removal (RANSAC) -> dough / tool segmentation (clustering) -> hollow fill of the dough ->
+2 mm voxel grid -> optional fixed-size sample.
+
+All clouds are (N, 3) float arrays [m]; outputs are in the rig's base frame.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import open3d as o3d
+
+from toolgen_common.pointcloud2 import check_points
+from toolgen_perception.rig import Rig
+
+
+class PerceptionError(ValueError):
+    """The clouds cannot be fused into a dough cloud (nothing in the workspace, no dough found, ...)."""
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    voxel_m: float = 0.002  # output grid (the paper's 2 mm)
+    icp_voxels_m: tuple[float, ...] = (0.01, 0.003)  # coarse to fine ICP resolutions
+    icp_max_distance_factor: float = 2.5  # correspondence distance = factor x ICP voxel
+    icp_iterations: int = 30
+    icp_method: str = "generalized"  # GICP (plane-to-plane); or "point_to_plane"
+    icp_table_voxel_m: float = 0.03  # the table plane is thinned to this spacing for ICP
+    plane_distance_m: float = 0.003  # RANSAC inlier distance for the table plane
+    above_table_m: float = 0.004  # points closer to the table than this are table
+    cluster_eps_m: float = 0.008  # DBSCAN neighbourhood of the object clustering
+    cluster_min_points: int = 10
+    dough_search_radius_m: float = 0.12  # the dough is the biggest cluster this close to rig.dough_position
+    fill_axis: str = "z"  # cross-sections along z are filled from the table up (the dough lies on it)
+    sample_points: int = 0  # > 0: also return a fixed-size random sample of the dough for the planner
+    seed: int = 0
+
+
+@dataclass
+class PerceptionResult:
+    """dough (N, 3) solid, voxelised; tool (M, 3) surface, voxelised (may be empty); dough_centroid (3,);
+    dough_frame (4, 4): origin at the dough centroid projected onto the table, z along the table normal;
+    corrections: per camera the ICP correction applied on top of its extrinsics (4, 4); table plane
+    (a, b, c, d) with a x + b y + c z + d = 0; timings [s]."""
+
+    dough: np.ndarray
+    tool: np.ndarray
+    dough_sample: np.ndarray | None
+    dough_centroid: np.ndarray
+    dough_frame: np.ndarray
+    corrections: list[np.ndarray]
+    table_plane: np.ndarray
+    cameras_used: list[str]
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def _pcd(points: np.ndarray) -> o3d.geometry.PointCloud:
+    return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+
+
+def _transform(points: np.ndarray, T: np.ndarray) -> np.ndarray:
+    return points @ T[:3, :3].T + T[:3, 3]
+
+
+def crop(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    keep = np.all((points >= lo) & (points <= hi), axis=1)
+    return points[keep]
+
+
+def _registration_cloud(points: np.ndarray, config: FusionConfig, voxel: float) -> o3d.geometry.PointCloud:
+    """The cloud ICP sees: objects at `voxel`, the table plane much sparser. The table fixes height and
+    tilt but says nothing about sliding along it; thinned out, it no longer outweighs the objects that
+    do fix x, y and yaw."""
+    cloud = _pcd(points).voxel_down_sample(voxel)
+    _, inliers = cloud.segment_plane(config.plane_distance_m * 2, 3, 100)
+    table = cloud.select_by_index(inliers).voxel_down_sample(config.icp_table_voxel_m)
+    merged = cloud.select_by_index(inliers, invert=True) + table
+    merged.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=voxel * 3, max_nn=30))
+    return merged
+
+
+def refine_alignment(clouds: list[np.ndarray], config: FusionConfig) -> list[np.ndarray]:
+    """ICP correction of each camera (base frame clouds) against the cameras aligned before it (camera 0
+    is the reference): point-to-plane, coarse to fine. Returns per camera the 4x4 correction."""
+    o3d.utility.random.seed(config.seed)
+    corrections = [np.eye(4)]
+    for k in range(1, len(clouds)):
+        aligned = np.concatenate([_transform(clouds[i], corrections[i]) for i in range(k)])
+        T = np.eye(4)
+        for voxel in config.icp_voxels_m:
+            target = _registration_cloud(aligned, config, voxel)
+            source = _registration_cloud(clouds[k], config, voxel)
+            if config.icp_method == "generalized":
+                result = o3d.pipelines.registration.registration_generalized_icp(
+                    source, target, voxel * config.icp_max_distance_factor, T,
+                    o3d.pipelines.registration.TransformationEstimationForGeneralizedICP(),
+                    o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=config.icp_iterations),
+                )  # fmt: skip
+            else:
+                result = o3d.pipelines.registration.registration_icp(
+                    source, target, voxel * config.icp_max_distance_factor, T,
+                    o3d.pipelines.registration.TransformationEstimationPointToPlane(),
+                    o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=config.icp_iterations),
+                )  # fmt: skip
+            T = result.transformation
+        corrections.append(np.asarray(T))
+    return corrections
+
+
+def fill_cross_sections(points: np.ndarray, voxel: float, axis: str = "z", floor: float | None = None) -> np.ndarray:
+    """Make a solid from a surface cloud: group the points into lines along `axis` (one per voxel column),
+    and fill every line with the voxels whose centres lie between the line's lowest and highest surface
+    point (from `floor` instead of the lowest point when given: a dough lying on a table is not seen from
+    below). Lines end at point heights, not voxel indices, which keeps tops and bottoms unbiased; lines
+    through the rim of steep-sided objects still count whole columns (about +half a voxel times the
+    silhouette perimeter; +1 to +4 % for the dough scene at 2 mm). Returns voxel centres (K, 3)."""
+    k = "xyz".index(axis)
+    others = [i for i in range(3) if i != k]
+    origin = points.min(axis=0)
+    if floor is not None:
+        origin[k] = min(origin[k], floor)
+    columns = np.floor((points[:, others] - origin[others]) / voxel).astype(np.int64)
+    keys, inverse = np.unique(columns, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    along = (points[:, k] - origin[k]) / voxel  # in voxel units from the origin
+    # A line ends at the mean height of its points within `band` voxels of its extreme point: the extreme
+    # point alone sits on the tail of the depth noise and inflates the volume.
+    band = 0.5
+
+    def end(sign: float) -> np.ndarray:
+        extreme = np.full(len(keys), -np.inf)
+        np.maximum.at(extreme, inverse, sign * along)
+        near = sign * along >= extreme[inverse] - band
+        return (
+            sign
+            * np.bincount(inverse[near], sign * along[near], len(keys))
+            / np.bincount(inverse[near], None, len(keys))
+        )
+
+    top = end(1.0)
+    bottom = end(-1.0) if floor is None else np.full(len(keys), (floor - origin[k]) / voxel)
+    first = np.ceil(bottom - 0.5).astype(np.int64)  # voxel j has its centre at j + 0.5
+    last = np.floor(top - 0.5).astype(np.int64)
+    lengths = np.maximum(last - first + 1, 0)
+    line = np.repeat(np.arange(len(keys)), lengths)
+    offsets = np.arange(lengths.sum()) - np.repeat(np.cumsum(lengths) - lengths, lengths)
+    filled = np.empty((len(line), 3))
+    filled[:, others] = (keys[line] + 0.5) * voxel + origin[others]
+    filled[:, k] = (first[line] + offsets + 0.5) * voxel + origin[k]
+    return filled
+
+
+def fill_by_mesh(points: np.ndarray, voxel: float, alpha: float = 0.02) -> np.ndarray:
+    """Alternative fill where cross-sections fail (undercuts, objects not on a support): an alpha-shape
+    surface of the cloud and an inside test (ray parity) on a voxel grid. Returns voxel centres (K, 3)."""
+    mesh = o3d.geometry.TriangleMesh.create_from_point_cloud_alpha_shape(_pcd(points), alpha)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    axes = [np.arange(lo[i] + voxel / 2, hi[i], voxel) for i in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    inside = scene.compute_occupancy(o3d.core.Tensor(grid.astype(np.float32))).numpy() > 0
+    return grid[inside]
+
+
+def fit_table_plane(points: np.ndarray, config: FusionConfig) -> np.ndarray:
+    """RANSAC for the dominant plane, then a least-squares fit to its inliers; (a, b, c, d), unit normal up."""
+    o3d.utility.random.seed(config.seed)
+    _, inliers = _pcd(points).segment_plane(config.plane_distance_m, 3, 200)
+    table = points[inliers]
+    centre = table.mean(axis=0)
+    normal = np.linalg.svd(table - centre, full_matrices=False)[2][2]
+    normal = normal if normal[2] > 0 else -normal
+    return np.append(normal, -normal @ centre)
+
+
+def voxelise(points: np.ndarray, voxel: float) -> np.ndarray:
+    if len(points) == 0:
+        return points.reshape(0, 3)
+    return np.asarray(_pcd(points).voxel_down_sample(voxel).points)
+
+
+class PerceptionPipeline:
+    def __init__(self, rig: Rig, config: FusionConfig | None = None):
+        self.rig = rig
+        self.config = config or FusionConfig()
+
+    def run(self, clouds: list[np.ndarray | None]) -> PerceptionResult:
+        """clouds[i]: camera i's cloud in its own frame, or None if that camera delivered nothing."""
+        cfg, rig = self.config, self.rig
+        if len(clouds) != len(rig.cameras):
+            raise PerceptionError(f"got {len(clouds)} clouds for a rig of {len(rig.cameras)} cameras")
+        timings = {}
+        start = time.perf_counter()
+        used, in_base = [], []
+        for camera, cloud in zip(rig.cameras, clouds, strict=True):
+            if cloud is None:
+                continue
+            points = crop(
+                _transform(check_points(cloud, camera.name), camera.extrinsics), rig.workspace_min, rig.workspace_max
+            )
+            if len(points) == 0:
+                raise PerceptionError(f"{camera.name}: no points inside the workspace box; check its extrinsics")
+            used.append(camera.name)
+            in_base.append(points)
+        if not in_base:
+            raise PerceptionError("no camera delivered a cloud")
+        timings["transform_crop_s"] = time.perf_counter() - start
+
+        start = time.perf_counter()
+        corrections = refine_alignment(in_base, cfg)
+        fused = np.concatenate([_transform(p, T) for p, T in zip(in_base, corrections, strict=True)])
+        fused = voxelise(fused, cfg.voxel_m)
+        timings["icp_s"] = time.perf_counter() - start
+
+        start = time.perf_counter()
+        plane = fit_table_plane(fused, cfg)
+        height = fused @ plane[:3] + plane[3]
+        objects = fused[height > cfg.above_table_m]
+        timings["table_s"] = time.perf_counter() - start
+        if len(objects) < cfg.cluster_min_points:
+            raise PerceptionError("nothing above the table plane in the workspace")
+
+        start = time.perf_counter()
+        labels = np.asarray(_pcd(objects).cluster_dbscan(cfg.cluster_eps_m, cfg.cluster_min_points))
+        dough_label, tool_label = self._pick_clusters(objects, labels)
+        surface = objects[labels == dough_label]
+        tool = objects[labels == tool_label] if tool_label is not None else np.zeros((0, 3))
+        timings["segment_s"] = time.perf_counter() - start
+
+        start = time.perf_counter()
+        # Fill in a table-aligned frame so that cross-sections run along the table normal.
+        frame = _table_frame(plane, surface.mean(axis=0))
+        local = _transform(surface, np.linalg.inv(frame))
+        solid = fill_cross_sections(local, cfg.voxel_m, cfg.fill_axis, floor=0.0 if cfg.fill_axis == "z" else None)
+        dough = _transform(solid, frame)
+        timings["fill_s"] = time.perf_counter() - start
+
+        centroid = dough.mean(axis=0)
+        dough_frame = _table_frame(plane, centroid)
+        sample = None
+        if cfg.sample_points > 0:
+            rng = np.random.default_rng(cfg.seed)
+            sample = dough[rng.choice(len(dough), cfg.sample_points, replace=len(dough) < cfg.sample_points)]
+        timings["total_s"] = sum(timings.values())
+        return PerceptionResult(
+            dough=dough, tool=tool, dough_sample=sample, dough_centroid=centroid, dough_frame=dough_frame,
+            corrections=corrections, table_plane=plane, cameras_used=used, timings=timings,
+        )  # fmt: skip
+
+    def _pick_clusters(self, objects: np.ndarray, labels: np.ndarray):
+        ids = [i for i in np.unique(labels) if i >= 0]
+        if not ids:
+            raise PerceptionError("no object clusters above the table")
+        sizes = {i: int((labels == i).sum()) for i in ids}
+        centroids = {i: objects[labels == i].mean(axis=0) for i in ids}
+        near = [
+            i for i in ids
+            if np.linalg.norm((centroids[i] - self.rig.dough_position)[:2]) < self.config.dough_search_radius_m
+        ]  # fmt: skip
+        if not near:
+            raise PerceptionError(
+                f"no cluster within {self.config.dough_search_radius_m} m of the expected dough position "
+                f"{self.rig.dough_position.tolist()}"
+            )
+        dough = max(near, key=sizes.get)
+        others = [i for i in ids if i != dough]
+        return dough, (max(others, key=sizes.get) if others else None)
+
+
+def _table_frame(plane: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """Frame with z along the table normal, x along the base x projected on the table, origin = `point`
+    projected onto the table."""
+    normal = plane[:3] / np.linalg.norm(plane[:3])
+    x = np.array([1.0, 0, 0]) - normal[0] * normal
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, np.cross(normal, x), normal], axis=1)
+    T[:3, 3] = point - (point @ normal + plane[3] / np.linalg.norm(plane[:3])) * normal
+    return T

@@ -1,0 +1,111 @@
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from toolgen_common.pointcloud2 import EmptyCloudError, NonFiniteCloudError
+from toolgen_perception.fusion import (
+    FusionConfig,
+    PerceptionError,
+    PerceptionPipeline,
+    fill_by_mesh,
+    fill_cross_sections,
+)
+from toolgen_perception.rig import RigError, load_rig
+from toolgen_perception.synthetic import DOUGH_CENTRE, dough_volume, make_scene
+
+
+@pytest.fixture(scope="module", params=[0, 3])
+def scene_and_result(request):
+    scene = make_scene(seed=request.param)
+    return scene, PerceptionPipeline(scene.rig, FusionConfig(sample_points=1000)).run(list(scene.clouds))
+
+
+def test_icp_recovers_the_true_extrinsics(scene_and_result):
+    scene, result = scene_and_result
+    for k in (1, 2):
+        nominal, truth = scene.rig.cameras[k].extrinsics, scene.true_extrinsics[k]
+        points = scene.clouds[k][::20].astype(np.float64)
+
+        def moved(T, pts=points):
+            return pts @ T[:3, :3].T + T[:3, 3]
+
+        before = np.linalg.norm(moved(nominal) - moved(truth), axis=1).mean()
+        estimate = result.corrections[k] @ nominal
+        after = np.linalg.norm(moved(estimate) - moved(truth), axis=1).mean()
+        angle = np.degrees(Rotation.from_matrix(truth[:3, :3].T @ estimate[:3, :3]).magnitude())
+        assert before > 0.005  # the calibration really was off
+        assert after < 0.002 and angle < 0.2, (after, angle)
+
+
+def test_filled_dough_volume_centroid_and_voxel_spacing(scene_and_result):
+    scene, result = scene_and_result
+    volume = len(result.dough) * 0.002**3
+    assert abs(volume / dough_volume() - 1) < 0.05
+    assert np.linalg.norm(result.dough_centroid - scene.dough_centroid) < 0.002
+    # 2 mm grid: nearest neighbours of the solid are exactly one voxel apart
+    sample = result.dough[:: max(1, len(result.dough) // 500)]
+    distances = np.sort(np.linalg.norm(result.dough[None, :, :] - sample[:, None, :], axis=2), axis=1)[:, 1]
+    np.testing.assert_allclose(distances, 0.002, atol=1e-6)
+    # the dough frame sits on the table under the dough centre, z up
+    np.testing.assert_allclose(result.dough_frame[:3, 3], [*result.dough_centroid[:2], 0.0], atol=0.002)
+    assert result.dough_frame[2, 2] > 0.9999
+    assert result.dough_sample.shape == (1000, 3)
+
+
+def test_tool_is_separated_from_the_dough(scene_and_result):
+    _, result = scene_and_result
+    assert len(result.tool) > 1000
+    assert np.abs(result.tool[:, 0] - (DOUGH_CENTRE[0] - 0.13)).max() < 0.03  # the rolling pin beside it
+    assert np.linalg.norm(result.dough[:, :2] - DOUGH_CENTRE[:2], axis=1).max() < 0.06
+
+
+def test_a_missing_camera_still_fuses():
+    scene = make_scene(seed=1)
+    result = PerceptionPipeline(scene.rig).run([scene.clouds[0], None, scene.clouds[2]])
+    assert result.cameras_used == ["cam0", "cam2"]
+    assert abs(len(result.dough) * 0.002**3 / dough_volume() - 1) < 0.15
+
+
+def test_bad_inputs_give_clear_errors(tmp_path):
+    scene = make_scene(seed=2, width=160, height=144, focal=126.0)
+    pipeline = PerceptionPipeline(scene.rig)
+    with pytest.raises(EmptyCloudError, match="cam1"):
+        pipeline.run([scene.clouds[0], np.zeros((0, 3)), scene.clouds[2]])
+    nan = scene.clouds[2].copy()
+    nan[10] = np.nan
+    with pytest.raises(NonFiniteCloudError, match="cam2"):
+        pipeline.run([scene.clouds[0], scene.clouds[1], nan])
+    with pytest.raises(PerceptionError, match="no camera delivered"):
+        pipeline.run([None, None, None])
+    with pytest.raises(PerceptionError, match="2 clouds for a rig of 3"):
+        pipeline.run(list(scene.clouds[:2]))
+    far = scene.clouds[0] + 5.0  # a cloud in the wrong frame lands outside the workspace
+    with pytest.raises(PerceptionError, match="cam0: no points inside the workspace"):
+        pipeline.run([far, scene.clouds[1], scene.clouds[2]])
+    with pytest.raises(FileNotFoundError, match="rig calibration file .* does not exist"):
+        load_rig(tmp_path / "missing.yaml")
+    (tmp_path / "bad.yaml").write_text("cameras:\n  - {name: c, translation: [0, 0], quaternion: [0, 0, 0, 1]}\n")
+    with pytest.raises(RigError, match="translation"):
+        load_rig(tmp_path / "bad.yaml")
+
+
+def test_rig_file_round_trip(tmp_path):
+    rig = make_scene(seed=0, width=64, height=48, focal=50.0).rig
+    (tmp_path / "rig.yaml").write_text(rig.to_yaml())
+    loaded = load_rig(tmp_path / "rig.yaml")
+    for a, b in zip(rig.cameras, loaded.cameras, strict=True):
+        np.testing.assert_allclose(a.extrinsics, b.extrinsics, atol=1e-12)
+    np.testing.assert_allclose(loaded.dough_position, rig.dough_position)
+
+
+def test_fill_methods_on_a_sphere_shell():
+    rng = np.random.default_rng(0)
+    directions = rng.normal(size=(20000, 3))
+    shell = 0.03 * directions / np.linalg.norm(directions, axis=1, keepdims=True)
+    true_volume = 4 / 3 * np.pi * 0.03**3
+    columns = fill_cross_sections(shell, 0.002, axis="x")
+    # Lines through the rim of a steep-sided object count whole voxel columns: a positive bias of about
+    # half a voxel times the silhouette perimeter (here ~ +6 % for a 3 cm sphere at 2 mm).
+    assert 0 < len(columns) * 0.002**3 / true_volume - 1 < 0.1
+    mesh = fill_by_mesh(shell, 0.002, alpha=0.01)
+    assert abs(len(mesh) * 0.002**3 / true_volume - 1) < 0.08
