@@ -156,17 +156,20 @@ def fill_cross_sections(points: np.ndarray, voxel: float, axis: str = "z", floor
     return filled
 
 
-def fill_by_mesh(points: np.ndarray, voxel: float, alpha: float = 0.02) -> np.ndarray:
-    """Alternative fill where cross-sections fail (undercuts, objects not on a support): an alpha-shape
-    surface of the cloud and an inside test (ray parity) on a voxel grid. Returns voxel centres (K, 3)."""
-    mesh = o3d.geometry.TriangleMesh.create_from_point_cloud_alpha_shape(_pcd(points), alpha)
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
-    lo, hi = points.min(axis=0), points.max(axis=0)
-    axes = [np.arange(lo[i] + voxel / 2, hi[i], voxel) for i in range(3)]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-    inside = scene.compute_occupancy(o3d.core.Tensor(grid.astype(np.float32))).numpy() > 0
-    return grid[inside]
+def fill_enclosed(points: np.ndarray, voxel: float) -> np.ndarray:
+    """Alternative fill where cross-sections fail (undercuts, objects that do not rest on a support): the
+    surface is voxelised, small gaps are closed, and every voxel enclosed by the surface in 3-D is filled
+    (scipy.ndimage.binary_fill_holes). Needs a closed surface; counts the surface layer whole, so it
+    over-estimates thin objects slightly. Returns voxel centres (K, 3)."""
+    from scipy import ndimage
+
+    origin = points.min(axis=0) - 2 * voxel
+    index = np.floor((points - origin) / voxel).astype(np.int64)
+    grid = np.zeros(index.max(axis=0) + 3, dtype=bool)
+    grid[tuple(index.T)] = True
+    grid = ndimage.binary_closing(grid, iterations=1)
+    solid = ndimage.binary_fill_holes(grid)
+    return (np.argwhere(solid) + 0.5) * voxel + origin
 
 
 def fit_table_plane(points: np.ndarray, config: FusionConfig) -> np.ndarray:

@@ -7,8 +7,8 @@ from toolgen_perception.fusion import (
     FusionConfig,
     PerceptionError,
     PerceptionPipeline,
-    fill_by_mesh,
     fill_cross_sections,
+    fill_enclosed,
 )
 from toolgen_perception.rig import RigError, load_rig
 from toolgen_perception.synthetic import DOUGH_CENTRE, dough_volume, make_scene
@@ -107,5 +107,5 @@ def test_fill_methods_on_a_sphere_shell():
     # Lines through the rim of a steep-sided object count whole voxel columns: a positive bias of about
     # half a voxel times the silhouette perimeter (here ~ +6 % for a 3 cm sphere at 2 mm).
     assert 0 < len(columns) * 0.002**3 / true_volume - 1 < 0.1
-    mesh = fill_by_mesh(shell, 0.002, alpha=0.01)
-    assert abs(len(mesh) * 0.002**3 / true_volume - 1) < 0.08
+    enclosed = fill_enclosed(shell, 0.002)
+    assert abs(len(enclosed) * 0.002**3 / true_volume - 1) < 0.15
