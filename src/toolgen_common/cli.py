@@ -12,6 +12,7 @@ import argparse
 import json
 import os
 import sys
+from pathlib import Path
 
 
 def _cmd_launch(args) -> int:
@@ -51,10 +52,34 @@ def _cmd_plan(args) -> int:
     return 0 if summary["success"] else 3
 
 
+def _cmd_clouds_record(args) -> int:
+    from toolgen_perception.cloud_recorder_node import main
+
+    extra = ["--count", str(args.count), "--duration", str(args.duration)]
+    main([sys.argv[0], "--out", args.out, "--topics", *args.topics, *extra])
+    return 0
+
+
+def _cmd_perceive(args) -> int:
+    from toolgen_perception.offline import perceive_files, write_synthetic_inputs
+
+    clouds = args.clouds
+    if args.synthetic:
+        clouds = [str(p) for p in write_synthetic_inputs(args.synthetic)]
+        args.rig = str(Path(args.synthetic) / "rig.yaml")
+        print(f"toolgen perceive: wrote a synthetic scene to {args.synthetic}/", file=sys.stderr)
+    if not clouds or not args.rig:
+        print("toolgen perceive: give --clouds and --rig (or --synthetic DIR)", file=sys.stderr)
+        return 2
+    print(json.dumps(perceive_files(clouds, args.rig, args.out_dough, args.out_tool), indent=2))
+    return 0
+
+
 def _cmd_clouds_publish(args) -> int:
     from toolgen_perception.cloud_publisher_node import main
 
-    main([sys.argv[0], args.file, "--topic", args.topic, "--frame", args.frame])
+    main([sys.argv[0], args.file, "--topic", args.topic, "--frame", args.frame]
+         + (["--bag-topic", args.bag_topic] if args.bag_topic else []))  # fmt: skip
     return 0
 
 
@@ -113,6 +138,10 @@ def _cmd_bench(args) -> int:
         from toolgen_planner.bench_pose_opt import run_benchmark
 
         report = run_benchmark(problems=args.problems, fast_repeats=args.repeats)
+    elif args.target == "perception":
+        from toolgen_perception.offline import run_benchmark
+
+        report = run_benchmark(repeats=max(args.repeats, 3))
     else:
         from toolgen_executor.offline import run_benchmark
 
@@ -149,11 +178,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_plan)
 
     clouds = sub.add_parser("clouds", help="recorded point clouds").add_subparsers(dest="clouds_command", required=True)
-    p = clouds.add_parser("publish", help="publish a cloud file latched (transient-local) on a topic")
-    p.add_argument("file", help=".npy (N,3), .ply or .pcd [m]")
+    p = clouds.add_parser("publish", help="publish a cloud file or bag cloud latched (transient-local) on a topic")
+    p.add_argument("file", help=".npy (N,3), .ply or .pcd [m], or a rosbag2 folder")
     p.add_argument("--topic", default="/goal_cloud")
-    p.add_argument("--frame", default="dough")
+    p.add_argument("--frame", default="dough", help="frame_id for cloud files (bags keep theirs)")
+    p.add_argument("--bag-topic", help="which topic of the bag (default: its only cloud topic)")
     p.set_defaults(func=_cmd_clouds_publish)
+    p = clouds.add_parser("record", help="record PointCloud2 topics into a rosbag2 (MCAP) folder")
+    p.add_argument("--out", required=True, help="new bag folder")
+    p.add_argument("--topics", nargs="+", default=["/dough_cloud", "/goal_cloud", "/tool_cloud"])
+    p.add_argument("--count", type=int, default=0, help="stop after N messages (0: until Ctrl-C)")
+    p.add_argument("--duration", type=float, default=0.0, help="stop after S seconds (0: until Ctrl-C)")
+    p.set_defaults(func=_cmd_clouds_record)
+
+    p = sub.add_parser("perceive", help="fuse camera cloud files into dough and tool clouds (no ROS)")
+    p.add_argument("--clouds", nargs="+", help="one cloud file per camera, in its camera frame, in rig order")
+    p.add_argument("--rig", help="rig calibration YAML (nominal extrinsics, workspace, dough position)")
+    p.add_argument("--out-dough", help="write the solid dough cloud (.ply/.pcd/.npy), base frame")
+    p.add_argument("--out-tool", help="write the tool cloud, base frame")
+    p.add_argument("--synthetic", metavar="DIR", help="first write a synthetic 3-camera scene to DIR and use it")
+    p.set_defaults(func=_cmd_perceive)
 
     p = sub.add_parser("align", help="align a real tool to a generated tool trajectory (sequential pose optimisation)")
     p.add_argument("--tool", required=True, help="real tool cloud (.npy/.ply/.pcd) [m], tool frame")
@@ -184,7 +228,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_execute)
 
     p = sub.add_parser("bench", help="benchmarks that print JSON")
-    p.add_argument("target", choices=["pose-opt", "executor"])
+    p.add_argument("target", choices=["pose-opt", "executor", "perception"])
     p.add_argument("--json", action="store_true", help="one-line JSON (default: indented)")
     p.add_argument("--problems", type=int, default=3, help="number of synthetic problems")
     p.add_argument("--repeats", type=int, default=3, help="timed runs of the fast optimiser per problem")

@@ -46,6 +46,7 @@ class LaunchConfig:
 BUILTIN_GRAPHS: dict[str, tuple[NodeSpec, ...]] = {
     "planner": (NodeSpec("planner", "toolgen_planner.node"),),
     "executor": (NodeSpec("executor", "toolgen_executor.node"),),
+    "perception": (NodeSpec("perception", "toolgen_perception.node"),),
     "planner_executor": (NodeSpec("planner", "toolgen_planner.node"), NodeSpec("executor", "toolgen_executor.node")),
 }
 

@@ -5,6 +5,7 @@ base_frame: panda_link0
 cameras:                      # camera frame -> base frame (the pose of the camera in the base frame)
   - name: cam0
     topic: /cam0/points
+    frame_id: cam0                       # the frame_id of its clouds (default: the name)
     translation: [0.95, 0.0, 0.6]        # m
     quaternion: [x, y, z, w]             # unit
   - ...
@@ -34,6 +35,7 @@ class Camera:
     name: str
     topic: str
     extrinsics: np.ndarray  # (4, 4) camera -> base
+    frame_id: str  # the frame_id its clouds carry
 
 
 @dataclass(frozen=True)
@@ -49,6 +51,7 @@ class Rig:
             return {
                 "name": c.name,
                 "topic": c.topic,
+                "frame_id": c.frame_id,
                 "translation": [float(v) for v in c.extrinsics[:3, 3]],
                 "quaternion": [float(v) for v in Rotation.from_matrix(c.extrinsics[:3, :3]).as_quat()],
             }
@@ -94,7 +97,8 @@ def load_rig(path: str | Path) -> Rig:
         T = np.eye(4)
         T[:3, :3] = Rotation.from_quat(q).as_matrix()
         T[:3, 3] = _vector(entry.get("translation"), 3, f"{path}: camera {name} translation")
-        cameras.append(Camera(name, str(entry.get("topic", f"/{name}/points")), T))
+        topic, frame = str(entry.get("topic", f"/{name}/points")), str(entry.get("frame_id", name))
+        cameras.append(Camera(name, topic, T, frame))
     workspace = data.get("workspace") or {}
     lo = _vector(workspace.get("min"), 3, f"{path}: workspace.min")
     hi = _vector(workspace.get("max"), 3, f"{path}: workspace.max")

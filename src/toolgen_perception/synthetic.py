@@ -106,7 +106,7 @@ def make_scene(
             shift = rng.normal(size=3)
             error[:3, 3] = shift / np.linalg.norm(shift) * extrinsic_error[0]
             nominal = error @ T
-        cameras.append(Camera(f"cam{k}", f"/cam{k}/points", nominal))
+        cameras.append(Camera(f"cam{k}", f"/cam{k}/points", nominal, f"cam{k}"))
     rig = Rig(
         "panda_link0", tuple(cameras), DOUGH_CENTRE + [-0.3, -0.3, -0.02], DOUGH_CENTRE + [0.3, 0.3, 0.3], DOUGH_CENTRE
     )

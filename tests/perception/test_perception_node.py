@@ -1,0 +1,137 @@
+"""The perception node in its own process, fed by three camera publishers in this process."""
+
+import threading
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import PoseStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import PointCloud2
+
+from node_process import NodeProcess
+from toolgen_common.pointcloud2 import cloud_to_numpy, numpy_to_cloud
+from toolgen_perception.synthetic import make_scene
+
+QOS = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class Cameras:
+    """Publishes the synthetic scene's clouds; records what the perception node publishes."""
+
+    def __init__(self, scene):
+        self.scene = scene
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("fake_cameras", context=self.context)
+        self.pubs = [self.node.create_publisher(PointCloud2, c.topic, QOS) for c in scene.rig.cameras]
+        self.dough, self.poses, self.status = [], [], []
+        self.node.create_subscription(PointCloud2, "dough_cloud", self.dough.append, 2)
+        self.node.create_subscription(PoseStamped, "dough_pose", self.poses.append, 2)
+        self.node.create_subscription(DiagnosticStatus, "perception_status", self.status.append, 50)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        threading.Thread(target=self.executor.spin, daemon=True).start()
+
+    def publish(self, cameras=(0, 1, 2), frames=None, clouds=None):
+        stamp = self.node.get_clock().now().to_msg()
+        for k in cameras:
+            frame = (frames or {}).get(k, f"cam{k}")
+            points = (clouds or {}).get(k, self.scene.clouds[k])
+            msg = numpy_to_cloud(points, frame, stamp=stamp) if points is not None else None
+            self.pubs[k].publish(msg)
+
+    def wait(self, predicate, timeout=30.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return
+            time.sleep(0.05)
+        raise AssertionError(f"timed out; statuses: {[s.message for s in self.status[-5:]]}")
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("perception")
+    scene = make_scene(seed=4, width=320, height=288, focal=252.0)
+    (folder / "rig.yaml").write_text(scene.rig.to_yaml())
+    node = NodeProcess(
+        "toolgen_perception.node", "--ros-args", "-p", f"rig:={folder / 'rig.yaml'}", "-p", "camera_timeout_s:=1.5",
+        log_path=folder / "perception.log",
+    )  # fmt: skip
+    node.wait_for_output("perception ready")
+    cameras = Cameras(scene)
+    time.sleep(1.0)  # discovery
+    yield scene, cameras, node
+    cameras.close()
+    assert node.stop() == 0, node.output()
+
+
+def test_fuses_three_cameras_into_dough_cloud_and_frame(setup):
+    scene, cameras, _ = setup
+    # Stream like cameras at 2 Hz until a fusion of all three (status OK) arrives: under load the first
+    # fusion may catch only part of a set.
+    deadline = time.monotonic() + 60
+    while not any(s.level == DiagnosticStatus.OK for s in cameras.status):
+        assert time.monotonic() < deadline, [s.message for s in cameras.status[-5:]]
+        cameras.publish()
+        time.sleep(0.5)
+    cameras.wait(lambda: cameras.dough and cameras.poses)
+    full = max(cameras.dough, key=lambda m: m.width)  # the three-camera fusion
+    dough = cloud_to_numpy(full).points
+    assert full.header.frame_id == "panda_link0"
+    assert np.linalg.norm(dough.mean(axis=0) - scene.dough_centroid) < 0.003
+    p = cameras.poses[-1].pose.position
+    np.testing.assert_allclose([p.x, p.y], scene.dough_centroid[:2], atol=0.003)
+
+
+def test_silent_camera_wrong_frame_and_nan_are_reported_and_the_node_keeps_running(setup):
+    scene, cameras, node = setup
+    time.sleep(1.6)  # let the previous clouds go stale
+    cameras.status.clear()
+    cameras.publish(cameras=(0, 2))
+    cameras.wait(lambda: any(s.level == DiagnosticStatus.WARN and "cam1 silent" in s.message for s in cameras.status))
+
+    cameras.status.clear()
+    cameras.publish(frames={1: "camera_link"})
+    cameras.wait(lambda: any("cam1 cloud in frame 'camera_link', expected 'cam1'" in s.message for s in cameras.status))
+
+    cameras.status.clear()
+    nan_cloud = numpy_to_cloud(scene.clouds[2], "cam2", stamp=cameras.node.get_clock().now().to_msg())
+    raw = np.frombuffer(bytes(nan_cloud.data), dtype=np.float32).copy()
+    raw[:] = np.nan  # a camera delivering only invalid pixels
+    nan_cloud.data = raw.tobytes()
+    cameras.publish(cameras=(0, 1))
+    cameras.pubs[2].publish(nan_cloud)
+    cameras.wait(lambda: any("cam2: no finite points" in s.message for s in cameras.status))
+
+    time.sleep(1.6)
+    cameras.status.clear()
+    cameras.wait(lambda: any(s.level == DiagnosticStatus.ERROR and "no camera published" in s.message
+                             for s in cameras.status))  # fmt: skip
+    cameras.dough.clear()
+    cameras.publish()
+    cameras.wait(lambda: cameras.dough)
+    assert node.proc.poll() is None
+
+
+def test_missing_rig_file_is_an_error_status_not_a_crash(tmp_path):
+    node = NodeProcess(
+        "toolgen_perception.node", "--ros-args", "-p", f"rig:={tmp_path / 'nope.yaml'}", "-p", "fuse_period_s:=0.2",
+        log_path=tmp_path / "p.log",
+    )  # fmt: skip
+    try:
+        node.wait_for_output("rig calibration file")
+        time.sleep(0.5)
+        assert node.proc.poll() is None
+        assert "does not exist" in node.output()
+    finally:
+        node.stop()
