@@ -24,12 +24,11 @@ import threading
 import time
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import PoseStamped
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.duration import Duration as RosDuration
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
@@ -37,6 +36,7 @@ from toolgen_interfaces.action import ExecuteToolTrajectory
 from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
 from trajectory_msgs.msg import JointTrajectoryPoint
 
+from toolgen_common.node_main import run_node
 from toolgen_common.ros_conversions import PoseMessageError, matrix_to_pose, pose_to_matrix, transform_to_matrix
 from toolgen_executor.kinematics import UnreachableError
 from toolgen_executor.planning import ExecutorConfig, InvalidTrajectoryError, TrajectoryPlanner
@@ -317,19 +317,7 @@ class ExecutorNode(Node):
 
 
 def main(args=None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ExecutorNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(ExecutorNode, args, executor=SingleThreadedExecutor)
 
 
 if __name__ == "__main__":

@@ -13,12 +13,12 @@ import sys
 from pathlib import Path
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import PointCloud2
 
 from toolgen_common.cloud_io import load_cloud
+from toolgen_common.node_main import run_node
 from toolgen_common.pointcloud2 import cloud_to_numpy, numpy_to_cloud
 
 LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -69,17 +69,7 @@ def main(argv: list[str] | None = None) -> None:
     except (OSError, ValueError) as exc:  # missing or unreadable file, invalid cloud, bad bag
         print(f"cloud_publisher: {exc}", file=sys.stderr)
         sys.exit(1)
-    rclpy.init(args=argv)
-    node = None
-    try:
-        node = CloudPublisherNode(msg, options.topic, options.file)
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(lambda: CloudPublisherNode(msg, options.topic, options.file), argv)
 
 
 if __name__ == "__main__":

@@ -19,14 +19,13 @@ from __future__ import annotations
 
 import time
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import PointCloud2
 
+from toolgen_common.node_main import run_node
 from toolgen_common.pointcloud2 import CloudError, cloud_to_numpy, numpy_to_cloud
 from toolgen_common.ros_conversions import matrix_to_pose
 from toolgen_perception.fusion import PerceptionError, PerceptionPipeline
@@ -144,15 +143,7 @@ class PerceptionNode(Node):
 
 
 def main(args=None) -> None:
-    rclpy.init(args=args)
-    node = PerceptionNode()
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(PerceptionNode, args)
 
 
 if __name__ == "__main__":

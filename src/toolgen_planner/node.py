@@ -17,13 +17,12 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from toolgen_interfaces.msg import StageTiming
 from toolgen_interfaces.srv import PlanToolTrajectory
 
 from toolgen_common import TASKS
+from toolgen_common.node_main import run_node
 from toolgen_common.pointcloud2 import (
     BigEndianCloudError,
     CloudError,
@@ -143,15 +142,7 @@ class PlannerNode(Node):
 
 
 def main(args=None) -> None:
-    rclpy.init(args=args)
-    node = PlannerNode()
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(PlannerNode, args)
 
 
 if __name__ == "__main__":

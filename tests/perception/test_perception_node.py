@@ -89,7 +89,8 @@ def test_fuses_three_cameras_into_dough_cloud_and_frame(setup):
     dough = cloud_to_numpy(full).points
     assert full.header.frame_id == "panda_link0"
     assert np.linalg.norm(dough.mean(axis=0) - scene.dough_centroid) < 0.003
-    p = cameras.poses[-1].pose.position
+    pose = next(p for p in cameras.poses if p.header.stamp == full.header.stamp)  # published with it
+    p = pose.pose.position
     np.testing.assert_allclose([p.x, p.y], scene.dough_centroid[:2], atol=0.003)
 
 
