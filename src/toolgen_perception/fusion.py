@@ -68,8 +68,11 @@ def _transform(points: np.ndarray, T: np.ndarray) -> np.ndarray:
     return points @ T[:3, :3].T + T[:3, 3]
 
 
-def crop(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+def crop(points: np.ndarray, lo: np.ndarray, hi: np.ndarray, exclude=()) -> np.ndarray:
+    """Points inside the box [lo, hi] and outside every (min, max) box of `exclude`."""
     keep = np.all((points >= lo) & (points <= hi), axis=1)
+    for box_lo, box_hi in exclude:
+        keep &= ~np.all((points >= box_lo) & (points <= box_hi), axis=1)
     return points[keep]
 
 
@@ -194,8 +197,10 @@ class PerceptionPipeline:
         self.rig = rig
         self.config = config or FusionConfig()
 
-    def run(self, clouds: list[np.ndarray | None]) -> PerceptionResult:
-        """clouds[i]: camera i's cloud in its own frame, or None if that camera delivered nothing."""
+    def run(self, clouds: list[np.ndarray | None], exclude_boxes=()) -> PerceptionResult:
+        """clouds[i]: camera i's cloud in its own frame, or None if that camera delivered nothing.
+        exclude_boxes: extra (min, max) boxes in the base frame to drop, e.g. around the gripper at its
+        current pose (the rig file's static `exclude` boxes always apply)."""
         cfg, rig = self.config, self.rig
         if len(clouds) != len(rig.cameras):
             raise PerceptionError(f"got {len(clouds)} clouds for a rig of {len(rig.cameras)} cameras")
@@ -220,6 +225,8 @@ class PerceptionPipeline:
         corrections = refine_alignment(in_base, cfg)
         fused = np.concatenate([_transform(p, T) for p, T in zip(in_base, corrections, strict=True)])
         fused = voxelise(fused, cfg.voxel_m)
+        # Exclusion boxes apply to the aligned cloud (before ICP, cameras may be off by a centimetre).
+        fused = crop(fused, rig.workspace_min, rig.workspace_max, exclude=(*rig.exclude_boxes, *exclude_boxes))
         timings["icp_s"] = time.perf_counter() - start
 
         start = time.perf_counter()

@@ -13,6 +13,8 @@ workspace:                    # crop box in the base frame [m]
   min: [0.2, -0.35, -0.02]
   max: [0.8, 0.35, 0.4]
 dough_position: [0.5, 0.0, 0.0]   # where the dough is expected on the table (base frame) [m]
+exclude:                          # optional: boxes (base frame) whose points are dropped, e.g. a fixture
+  - {min: [0.7, 0.2, 0.0], max: [0.8, 0.35, 0.2]}
 ```
 """
 
@@ -45,6 +47,7 @@ class Rig:
     workspace_min: np.ndarray  # (3,) [m], base frame
     workspace_max: np.ndarray
     dough_position: np.ndarray  # (3,) [m], base frame
+    exclude_boxes: tuple[tuple[np.ndarray, np.ndarray], ...] = ()  # (min, max) boxes to drop [m]
 
     def to_yaml(self) -> str:
         def camera(c: Camera):
@@ -62,6 +65,7 @@ class Rig:
                 "cameras": [camera(c) for c in self.cameras],
                 "workspace": {"min": self.workspace_min.tolist(), "max": self.workspace_max.tolist()},
                 "dough_position": self.dough_position.tolist(),
+                "exclude": [{"min": lo.tolist(), "max": hi.tolist()} for lo, hi in self.exclude_boxes],
             },
             sort_keys=False,
         )
@@ -105,4 +109,10 @@ def load_rig(path: str | Path) -> Rig:
     if np.any(lo >= hi):
         raise RigError(f"{path}: workspace.min must be below workspace.max")
     dough = _vector(data.get("dough_position", (lo + hi) / 2), 3, f"{path}: dough_position")
-    return Rig(str(data.get("base_frame", "panda_link0")), tuple(cameras), lo, hi, dough)
+    boxes = []
+    for i, box in enumerate(data.get("exclude") or []):
+        if not isinstance(box, dict):
+            raise RigError(f"{path}: exclude[{i}] must be a mapping with min and max")
+        boxes.append((_vector(box.get("min"), 3, f"{path}: exclude[{i}].min"),
+                      _vector(box.get("max"), 3, f"{path}: exclude[{i}].max")))  # fmt: skip
+    return Rig(str(data.get("base_frame", "panda_link0")), tuple(cameras), lo, hi, dough, tuple(boxes))

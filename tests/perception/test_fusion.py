@@ -109,3 +109,16 @@ def test_fill_methods_on_a_sphere_shell():
     assert 0 < len(columns) * 0.002**3 / true_volume - 1 < 0.1
     enclosed = fill_enclosed(shell, 0.002)
     assert abs(len(enclosed) * 0.002**3 / true_volume - 1) < 0.15
+
+
+def test_exclusion_boxes_drop_the_gripper_or_a_fixture(tmp_path):
+    from dataclasses import replace
+
+    scene = make_scene(seed=5, width=320, height=288, focal=252.0)
+    pin = (DOUGH_CENTRE + [-0.16, -0.14, 0.0], DOUGH_CENTRE + [-0.10, 0.14, 0.05])  # around the rolling pin
+    assert len(PerceptionPipeline(scene.rig).run(list(scene.clouds), exclude_boxes=[pin]).tool) == 0
+    rig = replace(scene.rig, exclude_boxes=(pin,))
+    (tmp_path / "rig.yaml").write_text(rig.to_yaml())
+    loaded = load_rig(tmp_path / "rig.yaml")
+    np.testing.assert_allclose(loaded.exclude_boxes[0][0], pin[0])
+    assert len(PerceptionPipeline(loaded).run(list(scene.clouds)).tool) == 0
