@@ -103,7 +103,13 @@ def graph(tmp_path_factory):
         str(Path(__file__).parents[1] / "echo_robot.py"), *map(str, Q_READY), log_path=logs / "robot.log"
     )
     executor = NodeProcess(
-        "toolgen_executor.node", "--ros-args", "-p", f"limit_scale:={LIMIT_SCALE}", log_path=logs / "executor.log"
+        "toolgen_executor.node",
+        "--ros-args",
+        "-p",
+        f"limit_scale:={LIMIT_SCALE}",
+        "-p",
+        "joint_state_timeout_s:=15.0",  # DDS discovery of the stand-in robot can be slow under load
+        log_path=logs / "executor.log",
     )
     robot.wait_for_output("echo robot ready")
     executor.wait_for_output("serving /execute_tool_trajectory")
@@ -219,6 +225,7 @@ def test_controller_output_modes(mode, tmp_path):
         node = NodeProcess(
             "toolgen_executor.node", "--ros-args", "-p", f"output_mode:={mode}",
             "-p", "tracking_abort_m:=10.0",  # the stand-in robot follows joint_command only
+            "-p", "joint_state_timeout_s:=15.0",
             log_path=tmp_path / "executor.log", env=env,
         )  # fmt: skip
         context = rclpy.Context()
