@@ -47,3 +47,23 @@ def test_round_trip_and_validation_errors_over_dds(planner):
     assert call(build_request(PlanRequestSpec(**problem)))["error_name"] == "MODEL_NOT_LOADED"
     assert planner.proc.poll() is None
     assert planner.output().count("request answered with code") == 5
+
+
+def test_plan_cli_against_the_running_planner(planner, tmp_path):
+    import json
+    import os
+    import subprocess
+    import sys
+
+    problem = synthetic_roll_problem(n=300)
+    for name, points in problem.items():
+        np.save(tmp_path / f"{name}.npy", points)
+    result = subprocess.run(
+        [sys.executable, "-m", "toolgen_common.cli", "plan", "--observation", str(tmp_path / "observation.npy"),
+         "--goal", str(tmp_path / "goal.npy"), "--tool", str(tmp_path / "tool.npy"), "--task", "roll",
+         "--out", str(tmp_path / "r.json")],  # fmt: skip
+        capture_output=True, text=True, timeout=120, env=dict(os.environ),
+    )  # fmt: skip
+    assert result.returncode == 3, result.stderr  # an error answer, reported as such
+    answer = json.loads((tmp_path / "r.json").read_text())
+    assert answer["error_name"] == "MODEL_NOT_LOADED" and "300 observation" in answer["message"]
