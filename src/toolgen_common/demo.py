@@ -8,7 +8,8 @@ Now:
 2. sequential pose optimisation (the non-learned half of ToolGen) aligns a tool to a synthetic generated
    trajectory whose true poses are known, and the demo prints the pose errors and the timings;
 3. the executor pipeline (Panda IK, Ruckig smoothing, dense limit checks) plans a reachable 51-waypoint
-   tool sweep and plots it against the limits.
+   tool sweep and plots it against the limits;
+4. the perception pipeline fuses three ray-cast depth-camera clouds of a known scene into the dough cloud.
 """
 
 from __future__ import annotations
@@ -73,6 +74,18 @@ def plan_tool_sweep(out: Path) -> dict:
     return summary(plan)
 
 
+def perceive_synthetic_scene(out: Path) -> dict:
+    """The perception pipeline on a ray-cast three-camera scene with known geometry."""
+    from toolgen_perception.offline import perceive_files, write_synthetic_inputs
+    from toolgen_perception.synthetic import dough_volume
+
+    folder = out / "perception"
+    clouds = write_synthetic_inputs(folder)
+    report = perceive_files(clouds, folder / "rig.yaml", folder / "dough.ply", folder / "tool.ply")
+    report["true_dough_volume_cm3"] = dough_volume() * 1e6
+    return report
+
+
 def run_demo(out_dir: str = "out/demo") -> int:
     from toolgen_planner.client import PlanRequestSpec, build_request, call_plan_service, response_summary
 
@@ -111,9 +124,13 @@ def run_demo(out_dir: str = "out/demo") -> int:
     results["alignment"] = align_known_problem(out)
     print("[demo] step 5: executor dry run: Panda IK + Ruckig smoothing + limit checks of a 51-waypoint tool sweep")
     results["executor"] = plan_tool_sweep(out)
+    print("[demo] step 6: perception: three ray-cast depth-camera clouds (perturbed calibration) -> dough cloud")
+    results["perception"] = perceive_synthetic_scene(out)
     (out / "responses.json").write_text(json.dumps(results, indent=2) + "\n")
     valid, nan = results["valid_request"], results["nan_request"]
-    print("\n[demo] what ran: setup, the launcher, a real planner node process, two service calls over DDS")
+    print("\n[demo] what ran: setup, the launcher, a real planner node process, two service calls over DDS,")
+    print("[demo]           the fast sequential pose optimiser on a problem with a known answer, and the")
+    print("[demo]           executor pipeline (IK, smoothing, checks) and the perception pipeline offline")
     print(f"[demo] valid request  -> {valid['error_name']}: {valid['message']}")
     print(f"[demo]                   round trip {valid['round_trip_s']:.2f} s (includes DDS discovery)")
     print(f"[demo] NaN request    -> {nan['error_name']}: {nan['message']}")
@@ -130,7 +147,14 @@ def run_demo(out_dir: str = "out/demo") -> int:
         f"[demo] executor dry run: IK {et['ik_s']:.2f} s + smoothing {et['smoothing_s']:.3f} s, "
         f"{e['duration_s']:.1f} s of motion, worst limit ratio {e['worst_limit_ratio']:.3f} (<= 1 is within limits)"
     )
+    pr = results["perception"]
+    corrections = ", ".join(f"{k} {v['translation_mm']:.1f} mm" for k, v in pr["icp_correction"].items())
+    print(
+        f"[demo] perception: {pr['timings_s']['total_s']:.2f} s, ICP corrections {corrections}; dough "
+        f"{pr['dough_volume_cm3']:.1f} cm3 (true {pr['true_dough_volume_cm3']:.1f}), tool {pr['tool_points']} points"
+    )
     print("[demo] not run yet: ToolGen generation (no trained weights in this build) and the simulator; the")
     print("[demo]              planner produced no trajectory for the dough request, so nothing was executed.")
-    print(f"[demo] files: {out}/observation.npy goal.npy tool.npy responses.json alignment_poses.npy executor.png")
+    print(f"[demo] files: {out}/observation.npy goal.npy tool.npy responses.json alignment_poses.npy executor.png,")
+    print(f"[demo]        {out}/perception/ (camera clouds, rig.yaml, dough.ply, tool.ply)")
     return 0 if launcher_status == 0 and nan["error_name"] == "NAN_IN_CLOUD" else 1
