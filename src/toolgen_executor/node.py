@@ -1,7 +1,8 @@
 """ROS 2 adapter of the executor: the `/execute_tool_trajectory` action (toolgen_interfaces/ExecuteToolTrajectory).
 
 One goal at a time. A new goal preempts the running one (PREEMPTED; the new plan starts from the current
-commanded state). Cancel brings the arm to rest within the limits (Ruckig velocity-mode stop), never a jump.
+commanded state). Cancel, a tracking abort, or a failed plan after a preemption bring the arm to rest
+within the limits (Ruckig velocity-mode stop), never a jump.
 Every failure becomes a result code and a message; the node keeps serving.
 
 Parameters:
@@ -39,7 +40,7 @@ from trajectory_msgs.msg import JointTrajectoryPoint
 from toolgen_common.node_main import run_node
 from toolgen_common.ros_conversions import PoseMessageError, matrix_to_pose, pose_to_matrix, transform_to_matrix
 from toolgen_executor.kinematics import UnreachableError
-from toolgen_executor.planning import ExecutorConfig, InvalidTrajectoryError, TrajectoryPlanner
+from toolgen_executor.planning import InvalidTrajectoryError, TrajectoryPlanner
 from toolgen_executor.safety import LimitViolationError, TrackingError, fresh_samples
 from toolgen_executor.smoothing import SmoothingConfig, SmoothingError, stop_trajectory
 
@@ -69,7 +70,7 @@ class ExecutorNode(Node):
         self.tracking_window_s = float(declare("tracking_window_s", 0.3).value)
         self.state_timeout = float(declare("joint_state_timeout_s", 2.0).value)
         self.base_frame = declare("base_frame", "panda_link0").value
-        self.planner = TrajectoryPlanner(ExecutorConfig(tracking_abort_m=self.tracking_abort_m))
+        self.planner = TrajectoryPlanner()
 
         self._state_lock = threading.Lock()
         self._measured_q: np.ndarray | None = None
@@ -179,13 +180,19 @@ class ExecutorNode(Node):
                     self._preempt_current = preempt
                 if preempt.is_set():
                     raise GoalError(Result.PREEMPTED, "preempted by a newer goal")
-                start = self._handover or (self._wait_for_state(), np.zeros(7), np.zeros(7))
-                self._handover = None
+                handover, self._handover = self._handover, None
+                start = handover or (self._wait_for_state(), np.zeros(7), np.zeros(7))
                 smoothing = SmoothingConfig(
                     waypoint_period_s=period, control_rate_hz=self.control_rate, limit_scale=self.limit_scale,
                     stop_at_waypoints=goal_handle.request.stop_at_waypoints,
                 )  # fmt: skip
-                plan = self.planner.plan(tool_poses, dough, grasp, *start, smoothing=smoothing)
+                try:
+                    plan = self.planner.plan(tool_poses, dough, grasp, *start, smoothing=smoothing)
+                except Exception:
+                    if handover is not None:  # the preempted motion is still moving: bring it to rest
+                        self._stream_start = self.get_clock().now()
+                        self._stop_from(handover, smoothing, 0.0)
+                    raise
                 self.get_logger().info(
                     f"executing {len(tool_poses)} waypoints over {plan.trajectory.t[-1]:.1f} s "
                     f"(IK {plan.timings['ik_s']:.2f} s, worst limit ratio {plan.report.worst:.3f})"
@@ -246,7 +253,11 @@ class ExecutorNode(Node):
             self._command(trajectory.q[i], trajectory.dq[i], trajectory.t[i])
             sent += 1
             while next_waypoint < len(waypoints) and trajectory.t[i] >= waypoints[next_waypoint] - 1e-9:
-                self._feedback(goal_handle, next_waypoint, plan, grasp, i)
+                try:
+                    self._feedback(goal_handle, next_waypoint, plan, grasp, i)
+                except TrackingError:
+                    self._stop(i + 1, trajectory, plan.smoothing)  # abort means: come to rest, then report
+                    raise
                 next_waypoint += 1
                 if self.output_mode == "cartesian" and next_waypoint < len(waypoints):
                     self._publish_cartesian(plan.flange_targets[next_waypoint])  # due one period from now
@@ -285,10 +296,14 @@ class ExecutorNode(Node):
             )
 
     def _stop(self, i: int, trajectory, smoothing: SmoothingConfig) -> None:
-        k = max(i - 1, 0)  # the last streamed sample
-        stop = stop_trajectory(trajectory.q[k], trajectory.dq[k], trajectory.ddq[k], smoothing)
+        """Bring the arm to rest from the last streamed sample (index i - 1) of `trajectory`."""
+        k = max(i - 1, 0)
+        self._stop_from((trajectory.q[k], trajectory.dq[k], trajectory.ddq[k]), smoothing, trajectory.t[k])
+
+    def _stop_from(self, state, smoothing: SmoothingConfig, offset: float) -> None:
+        """Stream a jerk-limited stop from state (q, dq, ddq); `offset` [s] continues the stream's timeline."""
+        stop = stop_trajectory(*state, smoothing)
         start = time.monotonic()
-        offset = trajectory.t[k]  # the stop continues the stream's timeline
         for j in range(1, len(stop.t)):  # sample 0 is the state already sent
             delay = stop.t[j] - (time.monotonic() - start)
             if delay > 0:

@@ -25,7 +25,6 @@ class ExecutorConfig:
     smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
     ik: IKConfig = field(default_factory=IKConfig)
     workspace: WorkspaceBox = field(default_factory=WorkspaceBox)
-    tracking_abort_m: float = 0.03  # tool position error (commanded vs measured) that aborts execution
     end_link: str = "panda_link8"  # the frame the grasp transform is expressed in
 
 

@@ -267,3 +267,43 @@ def test_controller_output_modes(mode, tmp_path):
             context.try_shutdown()
             node.stop()
             robot.stop()
+
+
+def test_tracking_abort_brings_the_arm_to_rest(tmp_path):
+    """An arm that does not follow (the stand-in robot listens elsewhere): TRACKING_ERROR, and the command
+    stream still ends at rest instead of stopping dead mid-motion."""
+    with lease_free_domain() as domain:
+        env = {"ROS_DOMAIN_ID": str(domain.domain_id)}
+        robot = NodeProcess(str(ECHO_ROBOT), *map(str, Q_READY), "--ros-args", "-r", "joint_command:=ignored",
+                            log_path=tmp_path / "robot.log", env=env)  # fmt: skip
+        node = NodeProcess("toolgen_executor.node", "--ros-args", "-p", "joint_state_timeout_s:=15.0",
+                           log_path=tmp_path / "executor.log", env=env)  # fmt: skip
+        context = rclpy.Context()
+        try:
+            robot.wait_for_output("echo robot ready")
+            node.wait_for_output("serving")
+            rclpy.init(context=context, domain_id=domain.domain_id)
+            client_node = rclpy.create_node("abort_client", context=context)
+            commands = []
+            client_node.create_subscription(JointState, "joint_command", lambda m: commands.append(m), 1000)
+            action = ActionClient(client_node, ExecuteToolTrajectory, "/execute_tool_trajectory")
+            executor = SingleThreadedExecutor(context=context)
+            executor.add_node(client_node)
+            assert action.wait_for_server(timeout_sec=30)
+            time.sleep(1.0)
+            future = action.send_goal_async(make_goal())
+            executor.spin_until_future_complete(future, timeout_sec=30)
+            result_future = future.result().get_result_async()
+            executor.spin_until_future_complete(result_future, timeout_sec=60)
+            result = result_future.result().result
+            assert result.error_code == R.TRACKING_ERROR and "tracking error" in result.message
+            deadline = time.monotonic() + 2
+            while time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.05)
+            velocities = np.array([m.velocity for m in commands])
+            assert np.abs(velocities).max() > 0.05  # it was moving when the abort came
+            assert np.abs(velocities[-1]).max() < 1e-6  # and it was brought to rest
+        finally:
+            context.try_shutdown()
+            node.stop()
+            robot.stop()
