@@ -96,6 +96,32 @@ class Client:
         self.context.try_shutdown()
 
 
+def run_goal_in_domain(domain_id: int, goal, subscriptions=()):
+    """Send one goal to the executor of `domain_id` from a fresh client; return its result once done, after
+    spinning 2 s more so that subscriptions (topic, type, callback) collect what followed."""
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    try:
+        node = rclpy.create_node("domain_client", context=context)
+        for topic, msg_type, callback in subscriptions:
+            node.create_subscription(msg_type, topic, callback, 1000)
+        action = ActionClient(node, ExecuteToolTrajectory, "/execute_tool_trajectory")
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        assert action.wait_for_server(timeout_sec=30)
+        time.sleep(1.0)  # let the server discover this client's reply readers too (DDS discovery is per side)
+        future = action.send_goal_async(goal)
+        executor.spin_until_future_complete(future, timeout_sec=30)
+        result_future = future.result().get_result_async()
+        executor.spin_until_future_complete(result_future, timeout_sec=60)
+        deadline = time.monotonic() + 2
+        while time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        return result_future.result().result
+    finally:
+        context.try_shutdown()
+
+
 @pytest.fixture(scope="module")
 def graph(tmp_path_factory):
     logs = tmp_path_factory.mktemp("executor")
@@ -193,24 +219,11 @@ def test_no_robot_state_is_reported(tmp_path):
             "toolgen_executor.node", "--ros-args", "-p", "joint_state_timeout_s:=0.5",
             log_path=tmp_path / "e.log", env={"ROS_DOMAIN_ID": str(domain.domain_id)},
         )  # fmt: skip
-        context = rclpy.Context()
         try:
             lonely.wait_for_output("serving")
-            rclpy.init(context=context, domain_id=domain.domain_id)
-            node = rclpy.create_node("lonely_client", context=context)
-            action = ActionClient(node, ExecuteToolTrajectory, "/execute_tool_trajectory")
-            executor = SingleThreadedExecutor(context=context)
-            executor.add_node(node)
-            assert action.wait_for_server(timeout_sec=30)
-            time.sleep(1.0)  # let the server discover this client's reply readers too (DDS discovery is per side)
-            future = action.send_goal_async(make_goal())
-            executor.spin_until_future_complete(future, timeout_sec=30)
-            result_future = future.result().get_result_async()
-            executor.spin_until_future_complete(result_future, timeout_sec=30)
-            result = result_future.result().result
+            result = run_goal_in_domain(domain.domain_id, make_goal())
             assert result.error_code == R.NO_ROBOT_STATE and "no joint_states" in result.message
         finally:
-            context.try_shutdown()
             lonely.stop()
 
 
@@ -228,30 +241,13 @@ def test_controller_output_modes(mode, tmp_path):
             "-p", "joint_state_timeout_s:=15.0",
             log_path=tmp_path / "executor.log", env=env,
         )  # fmt: skip
-        context = rclpy.Context()
         try:
             robot.wait_for_output("echo robot ready")
             node.wait_for_output(f"output {mode}")
-            rclpy.init(context=context, domain_id=domain.domain_id)
-            client_node = rclpy.create_node("mode_client", context=context)
             received = []
-            if mode == "cartesian":
-                client_node.create_subscription(PoseStamped, "cartesian_goal", received.append, 100)
-            else:
-                client_node.create_subscription(JointTrajectory, "joint_trajectory", received.append, 10)
-            action = ActionClient(client_node, ExecuteToolTrajectory, "/execute_tool_trajectory")
-            executor = SingleThreadedExecutor(context=context)
-            executor.add_node(client_node)
-            assert action.wait_for_server(timeout_sec=30)
-            time.sleep(1.0)
-            future = action.send_goal_async(make_goal(period=0.05))
-            executor.spin_until_future_complete(future, timeout_sec=30)
-            result_future = future.result().get_result_async()
-            executor.spin_until_future_complete(result_future, timeout_sec=60)
-            assert result_future.result().result.error_code == R.OK
-            deadline = time.monotonic() + 2
-            while time.monotonic() < deadline:
-                executor.spin_once(timeout_sec=0.05)
+            topic = ("cartesian_goal", PoseStamped) if mode == "cartesian" else ("joint_trajectory", JointTrajectory)
+            result = run_goal_in_domain(domain.domain_id, make_goal(period=0.05), [(*topic, received.append)])
+            assert result.error_code == R.OK, result.message
             if mode == "cartesian":
                 assert len(received) == 51 and {m.header.frame_id for m in received} == {"panda_link0"}
                 expected = DOUGH_IN_BASE @ tool_path()[-1] @ np.linalg.inv(TOOL_IN_FLANGE)
@@ -264,7 +260,6 @@ def test_controller_output_modes(mode, tmp_path):
                 np.testing.assert_allclose(np.diff(times)[1:-1], 0.05, atol=0.011)
                 assert np.all(np.diff(times) > 0)
         finally:
-            context.try_shutdown()
             node.stop()
             robot.stop()
 
@@ -278,32 +273,15 @@ def test_tracking_abort_brings_the_arm_to_rest(tmp_path):
                             log_path=tmp_path / "robot.log", env=env)  # fmt: skip
         node = NodeProcess("toolgen_executor.node", "--ros-args", "-p", "joint_state_timeout_s:=15.0",
                            log_path=tmp_path / "executor.log", env=env)  # fmt: skip
-        context = rclpy.Context()
         try:
             robot.wait_for_output("echo robot ready")
             node.wait_for_output("serving")
-            rclpy.init(context=context, domain_id=domain.domain_id)
-            client_node = rclpy.create_node("abort_client", context=context)
             commands = []
-            client_node.create_subscription(JointState, "joint_command", lambda m: commands.append(m), 1000)
-            action = ActionClient(client_node, ExecuteToolTrajectory, "/execute_tool_trajectory")
-            executor = SingleThreadedExecutor(context=context)
-            executor.add_node(client_node)
-            assert action.wait_for_server(timeout_sec=30)
-            time.sleep(1.0)
-            future = action.send_goal_async(make_goal())
-            executor.spin_until_future_complete(future, timeout_sec=30)
-            result_future = future.result().get_result_async()
-            executor.spin_until_future_complete(result_future, timeout_sec=60)
-            result = result_future.result().result
+            result = run_goal_in_domain(domain.domain_id, make_goal(), [("joint_command", JointState, commands.append)])
             assert result.error_code == R.TRACKING_ERROR and "tracking error" in result.message
-            deadline = time.monotonic() + 2
-            while time.monotonic() < deadline:
-                executor.spin_once(timeout_sec=0.05)
             velocities = np.array([m.velocity for m in commands])
             assert np.abs(velocities).max() > 0.05  # it was moving when the abort came
             assert np.abs(velocities[-1]).max() < 1e-6  # and it was brought to rest
         finally:
-            context.try_shutdown()
             node.stop()
             robot.stop()
