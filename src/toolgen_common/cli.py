@@ -110,7 +110,7 @@ def _cmd_align(args) -> int:
 
 def _cmd_execute(args) -> int:
     from toolgen_executor.kinematics import Q_READY
-    from toolgen_executor.offline import load_tool_poses, plot_plan, pose_matrix, summary
+    from toolgen_executor.offline import load_tool_poses, plot_plan, pose_from_args, summary
     from toolgen_executor.planning import ExecutorConfig, TrajectoryPlanner
     from toolgen_executor.smoothing import SmoothingConfig
 
@@ -125,7 +125,7 @@ def _cmd_execute(args) -> int:
     planner = TrajectoryPlanner(ExecutorConfig(smoothing=smoothing))
     q_start = Q_READY if args.q_start is None else [float(v) for v in args.q_start]
     plan = planner.plan(
-        load_tool_poses(args.poses), pose_matrix(args.dough_in_base), pose_matrix(args.tool_in_flange), q_start
+        load_tool_poses(args.poses), pose_from_args(args.dough_in_base), pose_from_args(args.tool_in_flange), q_start
     )
     if args.plot:
         plot_plan(plan, args.plot)

@@ -38,7 +38,8 @@ from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
 from trajectory_msgs.msg import JointTrajectoryPoint
 
 from toolgen_common.node_main import run_node
-from toolgen_common.ros_conversions import PoseMessageError, matrix_to_pose, pose_to_matrix, transform_to_matrix
+from toolgen_common.poses import PoseError
+from toolgen_common.ros_conversions import matrix_to_pose, pose_to_matrix, transform_to_matrix
 from toolgen_executor.kinematics import UnreachableError
 from toolgen_executor.planning import InvalidTrajectoryError, TrajectoryPlanner
 from toolgen_executor.safety import LimitViolationError, TrackingError, fresh_samples
@@ -142,7 +143,7 @@ class ExecutorNode(Node):
             tool_poses = np.stack([pose_to_matrix(p.pose, f"tool_poses[{i}]") for i, p in enumerate(poses)])
             dough = pose_to_matrix(goal.dough_in_base.pose, "dough_in_base")
             grasp = transform_to_matrix(goal.tool_to_flange, "tool_to_flange")
-        except PoseMessageError as exc:
+        except PoseError as exc:
             raise GoalError(Result.INVALID_TRAJECTORY, str(exc)) from exc
         period = goal.waypoint_period if goal.waypoint_period > 0 else 0.5
         if not np.isfinite(period):

@@ -9,22 +9,17 @@ from pathlib import Path
 
 import numpy as np
 
+from toolgen_common.poses import pose_matrix
 from toolgen_executor.kinematics import DDDQ_MAX, DDQ_MAX, DQ_MAX, Q_MAX, Q_MIN, Q_READY
 from toolgen_executor.planning import ExecutionPlan, TrajectoryPlanner
 
 
-def pose_matrix(values) -> np.ndarray:
-    """x y z [qx qy qz qw] -> 4x4 (quaternion x, y, z, w; identity rotation if omitted)."""
-    from scipy.spatial.transform import Rotation
-
+def pose_from_args(values) -> np.ndarray:
+    """x y z [qx qy qz qw] (command-line strings) -> 4x4; identity rotation if omitted, quaternion normalised."""
     values = [float(v) for v in values]
     if len(values) not in (3, 7):
         raise ValueError(f"a pose is 'x y z' or 'x y z qx qy qz qw', got {len(values)} numbers")
-    T = np.eye(4)
-    T[:3, 3] = values[:3]
-    if len(values) == 7:
-        T[:3, :3] = Rotation.from_quat(values[3:]).as_matrix()
-    return T
+    return pose_matrix(values[:3], values[3:] or (0.0, 0.0, 0.0, 1.0), "pose argument", tolerance=np.inf)
 
 
 def load_tool_poses(path: str | Path) -> np.ndarray:

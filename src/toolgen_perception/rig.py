@@ -25,7 +25,8 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from scipy.spatial.transform import Rotation
+
+from toolgen_common.poses import PoseError, pose_matrix, pose_vectors
 
 
 class RigError(ValueError):
@@ -51,13 +52,9 @@ class Rig:
 
     def to_yaml(self) -> str:
         def camera(c: Camera):
-            return {
-                "name": c.name,
-                "topic": c.topic,
-                "frame_id": c.frame_id,
-                "translation": [float(v) for v in c.extrinsics[:3, 3]],
-                "quaternion": [float(v) for v in Rotation.from_matrix(c.extrinsics[:3, :3]).as_quat()],
-            }
+            translation, quaternion = pose_vectors(c.extrinsics)
+            entry = {"name": c.name, "topic": c.topic, "frame_id": c.frame_id}
+            return {**entry, "translation": translation, "quaternion": quaternion}
 
         return yaml.safe_dump(
             {
@@ -96,11 +93,11 @@ def load_rig(path: str | Path) -> Rig:
             raise RigError(f"{path}: camera {i} must be a mapping")
         name = str(entry.get("name", f"cam{i}"))
         q = _vector(entry.get("quaternion"), 4, f"{path}: camera {name} quaternion")
-        if abs(np.linalg.norm(q) - 1) > 1e-3:
-            raise RigError(f"{path}: camera {name} quaternion is not unit length ({np.linalg.norm(q):.4f})")
-        T = np.eye(4)
-        T[:3, :3] = Rotation.from_quat(q).as_matrix()
-        T[:3, 3] = _vector(entry.get("translation"), 3, f"{path}: camera {name} translation")
+        t = _vector(entry.get("translation"), 3, f"{path}: camera {name} translation")
+        try:
+            T = pose_matrix(t, q, f"{path}: camera {name}")
+        except PoseError as exc:
+            raise RigError(str(exc)) from exc
         topic, frame = str(entry.get("topic", f"/{name}/points")), str(entry.get("frame_id", name))
         cameras.append(Camera(name, topic, T, frame))
     workspace = data.get("workspace") or {}

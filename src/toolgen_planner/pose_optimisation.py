@@ -20,9 +20,10 @@ Two optimisers:
 - "paper": Adam on quaternion + translation from N random starts, quaternion projected back to unit
   norm after every step (lr 1e-2, 1000 iterations); then Adam on all Euler deltas from identity
   (lr 1e-3, 200 iterations). Full-resolution clouds throughout.
-- "fast" (default): reset by batched IRLS-ICP on subsampled clouds from many starts (closed-form Kabsch
-  updates), pruning to the best few, then a short full-objective Adam refinement; deltas warm-started
-  from the rigid motion of the generated trajectory itself, then a short Adam polish on J_delta.
+- "fast" (default): reset by batched IRLS-ICP on subsampled clouds from many starts (random plus 4
+  principal-axis starts; closed-form Kabsch updates), pruning to the best few, a short full-objective
+  Adam refinement and a full-resolution polish of the best; deltas warm-started from the rigid motion of
+  the generated trajectory itself, then IRLS Gauss-Newton on the absolute poses.
 """
 
 from __future__ import annotations
