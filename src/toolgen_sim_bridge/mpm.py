@@ -1,0 +1,351 @@
+"""Batched, differentiable MLS-MPM of elastoplastic dough with one rigid SDF tool per environment.
+
+Taichi kernels only; the environment (`env.py`) drives them. Layout: B environments share every kernel
+launch; particle state is stored per frame, `x[b, f, p]`. A forward-only solver keeps two frames and
+ping-pongs between them; a differentiable one keeps one frame per substep (frame s+1 = after substep s)
+so Taichi's reverse mode can run substep by substep backwards, recomputing each substep's grid.
+
+Scheme (as PlasticineLab): quadratic B-spline MLS-MPM with APIC; F_trial = (I + dt C) F; von Mises
+return mapping on the Hencky strain (singular values clamped at 0.05); fixed-corotated Kirchhoff stress
+2 mu (F - R) F^T + lambda J (J - 1) I. Grid: gravity, the tool (SDF with friction and optional softness,
+collider velocity from the pose at this substep to the next), table friction at the bottom band, walls.
+Frames: world metres, z up, table at z = 0; the grid origin is (-L/2, -L/2, -(boundary - 0.5) dx).
+"""
+
+import numpy as np
+import taichi as ti
+
+from toolgen_sim_bridge.config import SimConfig
+
+
+@ti.func
+def quat_to_matrix(q):
+    """(x, y, z, w) unit quaternion -> rotation matrix."""
+    x, y, z, w = q[0], q[1], q[2], q[3]
+    return ti.Matrix(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+@ti.data_oriented
+class MPMSolver:
+    def __init__(self, config: SimConfig, batch_size: int, n_frames: int, n_pose_slots: int, requires_grad: bool):
+        self.config = config
+        self.B, self.N, self.n = batch_size, config.n_particles, config.grid_size
+        self.n_frames, self.n_pose_slots = n_frames, n_pose_slots
+        self.requires_grad = requires_grad
+        self.dx = config.dx
+        self.inv_dx = 1.0 / config.dx
+        self.bound = config.boundary_cells
+        self.origin = np.array([-config.domain_size_m / 2, -config.domain_size_m / 2, -(self.bound - 0.5) * config.dx])
+        self.R = config.sdf_resolution
+        B, N, n, F, g = self.B, self.N, self.n, n_frames, requires_grad
+        vec, mat = ti.types.vector(3, ti.f32), ti.types.matrix(3, 3, ti.f32)
+        self.x = ti.field(vec, shape=(B, F, N), needs_grad=g)
+        self.v = ti.field(vec, shape=(B, F, N), needs_grad=g)
+        self.C = ti.field(mat, shape=(B, F, N), needs_grad=g)
+        self.F = ti.field(mat, shape=(B, F, N), needs_grad=g)
+        self.grid_v_in = ti.field(vec, shape=(B, n, n, n), needs_grad=g)
+        self.grid_m = ti.field(ti.f32, shape=(B, n, n, n), needs_grad=g)
+        self.grid_v_out = ti.field(vec, shape=(B, n, n, n), needs_grad=g)
+        # Per-substep scratch (recomputed in the backward pass): trial deformation, its SVD, scatter matrix.
+        self.F_trial = ti.field(mat, shape=(B, N), needs_grad=g)
+        self.U = ti.field(mat, shape=(B, N), needs_grad=g)
+        self.sig = ti.field(vec, shape=(B, N), needs_grad=g)
+        self.V = ti.field(mat, shape=(B, N), needs_grad=g)
+        self.affine = ti.field(mat, shape=(B, N), needs_grad=g)
+        self.tool_pos = ti.field(vec, shape=(B, n_pose_slots), needs_grad=g)
+        self.tool_quat = ti.field(ti.types.vector(4, ti.f32), shape=(B, n_pose_slots), needs_grad=g)
+        self.sdf = ti.field(ti.f32, shape=(B, self.R, self.R, self.R))
+        self.sdf_lo = ti.field(vec, shape=B)  # tool frame, metres
+        self.sdf_spacing = ti.field(vec, shape=B)
+        self.tool_friction = ti.field(ti.f32, shape=B)
+        self.tool_active = ti.field(ti.i32, shape=B)
+        # Scalars live in fields so that changing a material value does not recompile any kernel.
+        self.params = ti.field(ti.f32, shape=8)
+        self.p_vol = ti.field(ti.f32, shape=B, needs_grad=g)  # particle volume [m^3]: each dough's volume / N
+        self.stats = ti.field(ti.f32, shape=(B, 2))  # max speed, non-finite count
+        self.set_material(config)
+
+    # ---- parameters -------------------------------------------------------------------------------
+    def set_material(self, config: SimConfig) -> None:
+        m = config.material
+        values = [
+            m.mu,
+            m.lam,
+            m.yield_stress_pa,
+            config.substep_dt_s,
+            m.gravity_m_s2,
+            m.table_friction,
+            config.contact_softness_per_m,
+            config.contact_margin_m,
+        ]
+        self.params.from_numpy(np.asarray(values, dtype=np.float32))
+        self.density = m.density_kg_m3
+
+    # ---- kernels ----------------------------------------------------------------------------------
+    @ti.kernel
+    def clear_grid(self):
+        for b, i, j, k in self.grid_m:
+            self.grid_v_in[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
+            self.grid_m[b, i, j, k] = 0.0
+
+    @ti.kernel
+    def clear_grid_grad(self):
+        for b, i, j, k in self.grid_m:
+            self.grid_v_in.grad[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
+            self.grid_m.grad[b, i, j, k] = 0.0
+            self.grid_v_out.grad[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
+
+    @ti.kernel
+    def trial_strain(self, f_in: ti.i32):
+        for b, p in ti.ndrange(self.B, self.N):
+            dt = self.params[3]
+            self.F_trial[b, p] = (ti.Matrix.identity(ti.f32, 3) + dt * self.C[b, f_in, p]) @ self.F[b, f_in, p]
+
+    @ti.kernel
+    def svd(self):
+        """U sig V^T = F_trial (Taichi's SVD is an intrinsic that reverse mode cannot see: see svd_grad)."""
+        for b, p in ti.ndrange(self.B, self.N):
+            U, sig, V = ti.svd(self.F_trial[b, p])
+            self.U[b, p] = U
+            self.sig[b, p] = ti.Vector([sig[0, 0], sig[1, 1], sig[2, 2]])
+            self.V[b, p] = V
+
+    @ti.kernel
+    def svd_grad(self):
+        """Adjoint of `svd`: F_trial.grad += dL/dF from dL/dU, dL/dsig, dL/dV (the standard SVD derivative,
+        with 1 / (s_j^2 - s_i^2) clamped away from zero where singular values coincide)."""
+        for b, p in ti.ndrange(self.B, self.N):
+            U, V, s = self.U[b, p], self.V[b, p], self.sig[b, p]
+            gU, gV, gs = self.U.grad[b, p], self.V.grad[b, p], self.sig.grad[b, p]
+            S = ti.Matrix([[s[0], 0.0, 0.0], [0.0, s[1], 0.0], [0.0, 0.0, s[2]]])
+            K = ti.Matrix.zero(ti.f32, 3, 3)
+            for i, j in ti.static(ti.ndrange(3, 3)):
+                if ti.static(i != j):
+                    gap = s[j] * s[j] - s[i] * s[i]
+                    K[i, j] = 1.0 / (ti.max(gap, 1e-6) if gap >= 0 else ti.min(gap, -1e-6))
+            Ut, Vt = U.transpose(), V.transpose()
+            gS = ti.Matrix([[gs[0], 0.0, 0.0], [0.0, gs[1], 0.0], [0.0, 0.0, gs[2]]])
+            u_term = U @ ((K * (Ut @ gU - gU.transpose() @ U)) @ S) @ Vt
+            v_term = U @ (S @ ((K * (Vt @ gV - gV.transpose() @ V)) @ Vt))
+            self.F_trial.grad[b, p] += u_term + v_term + U @ gS @ Vt
+
+    @ti.kernel
+    def stress(self, f_in: ti.i32, f_out: ti.i32):
+        """Plasticity and stress of every particle: F[f_out] and the affine momentum matrix to scatter."""
+        for b, p in ti.ndrange(self.B, self.N):
+            mu, lam, yield_stress, dt = self.params[0], self.params[1], self.params[2], self.params[3]
+            p_vol = self.p_vol[b]
+            p_mass = p_vol * self.density
+            U, V, sig = self.U[b, p], self.V[b, p], self.sig[b, p]
+            eps = ti.Vector([ti.log(ti.max(sig[d], 0.05)) for d in ti.static(range(3))])
+            eps_dev = eps - eps.sum() / 3.0
+            dev_norm = ti.sqrt(eps_dev.dot(eps_dev) + 1e-20)
+            excess = ti.max(dev_norm - yield_stress / (2.0 * mu), 0.0)  # von Mises: project onto the yield surface
+            eps_new = eps - excess / dev_norm * eps_dev
+            sig_new = ti.Matrix(
+                [[ti.exp(eps_new[0]), 0.0, 0.0], [0.0, ti.exp(eps_new[1]), 0.0], [0.0, 0.0, ti.exp(eps_new[2])]]
+            )
+            F_new = U @ sig_new @ V.transpose()
+            self.F[b, f_out, p] = F_new
+            J = ti.exp(eps_new.sum())
+            kirchhoff = 2.0 * mu * (F_new - U @ V.transpose()) @ F_new.transpose()
+            kirchhoff += ti.Matrix.identity(ti.f32, 3) * lam * J * (J - 1)
+            scale = -dt * p_vol * 4.0 * self.inv_dx * self.inv_dx
+            self.affine[b, p] = scale * kirchhoff + p_mass * self.C[b, f_in, p]
+
+    @ti.func
+    def p2g_particle(self, b, p, f_in, origin):
+        p_mass = self.p_vol[b] * self.density
+        xg = (self.x[b, f_in, p] - origin) * self.inv_dx
+        base = ti.cast(ti.floor(xg - 0.5), ti.i32)
+        fx = xg - ti.cast(base, ti.f32)
+        w = [0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1) ** 2, 0.5 * (fx - 0.5) ** 2]
+        return base, fx, w, p_mass, p_mass * self.v[b, f_in, p], self.affine[b, p]
+
+    @ti.kernel
+    def p2g(self, f_in: ti.i32):
+        """Scatter with atomics over all particles (differentiable)."""
+        for b, p in ti.ndrange(self.B, self.N):
+            origin = ti.Vector([self.origin[0], self.origin[1], self.origin[2]])
+            base, fx, w, p_mass, momentum, affine = self.p2g_particle(b, p, f_in, origin)
+            for i, j, k in ti.static(ti.ndrange(3, 3, 3)):
+                offset = ti.Vector([i, j, k])
+                weight = w[i][0] * w[j][1] * w[k][2]
+                dpos = (ti.cast(offset, ti.f32) - fx) * self.dx
+                self.grid_v_in[b, base + offset] += weight * (momentum + affine @ dpos)
+                self.grid_m[b, base + offset] += weight * p_mass
+
+    @ti.kernel
+    def p2g_by_env(self, f_in: ti.i32):
+        """The same scatter, one thread per environment and plain stores (no atomics): several times
+        faster on a CPU, where float atomics are compare-and-swap loops. Forward only: reverse mode needs
+        the atomic form."""
+        origin = ti.Vector([self.origin[0], self.origin[1], self.origin[2]])
+        ti.loop_config(parallelize=self.B)
+        for b in range(self.B):
+            for p in range(self.N):
+                base, fx, w, p_mass, momentum, affine = self.p2g_particle(b, p, f_in, origin)
+                for i, j, k in ti.static(ti.ndrange(3, 3, 3)):
+                    offset = ti.Vector([i, j, k])
+                    weight = w[i][0] * w[j][1] * w[k][2]
+                    dpos = (ti.cast(offset, ti.f32) - fx) * self.dx
+                    node = base + offset
+                    self.grid_v_in[b, node] = self.grid_v_in[b, node] + weight * (momentum + affine @ dpos)
+                    self.grid_m[b, node] = self.grid_m[b, node] + weight * p_mass
+
+    @ti.func
+    def sdf_lookup(self, b, local):
+        """Signed distance [m] and its gradient at a tool-frame point (trilinear on the SDF grid)."""
+        lo, spacing = self.sdf_lo[b], self.sdf_spacing[b]
+        hi = lo + spacing * (self.R - 1)
+        inside = ti.min(ti.max(local, lo), hi)
+        outside = local - inside
+        g = (inside - lo) / spacing
+        i0 = ti.min(ti.cast(ti.floor(g), ti.i32), self.R - 2)
+        t = g - ti.cast(i0, ti.f32)
+        value = 0.0
+        grad = ti.Vector.zero(ti.f32, 3)
+        for a, c, e in ti.static(ti.ndrange(2, 2, 2)):
+            s = self.sdf[b, i0[0] + a, i0[1] + c, i0[2] + e]
+            wx = t[0] if a else 1 - t[0]
+            wy = t[1] if c else 1 - t[1]
+            wz = t[2] if e else 1 - t[2]
+            value += s * wx * wy * wz
+            grad += s * ti.Vector([(2 * a - 1) * wy * wz, (2 * c - 1) * wx * wz, (2 * e - 1) * wx * wy]) / spacing
+        out_sq = outside.dot(outside)
+        if out_sq > 0:
+            value += ti.sqrt(out_sq + 1e-20)
+            grad = outside / ti.sqrt(out_sq + 1e-20)
+        return value, grad
+
+    @ti.func
+    def collide(self, b, slot, xw, v):
+        dt, softness, margin = self.params[3], self.params[6], self.params[7]
+        t0, t1 = self.tool_pos[b, slot], self.tool_pos[b, slot + 1]
+        R0 = quat_to_matrix(self.tool_quat[b, slot])
+        R1 = quat_to_matrix(self.tool_quat[b, slot + 1])
+        local = R0.transpose() @ (xw - t0)
+        d, grad = self.sdf_lookup(b, local)
+        d -= margin
+        out = v
+        influence = ti.min(ti.exp(-d * softness), 1.0)
+        if d <= 0 or (softness > 0 and influence > 0.1):
+            normal = R0 @ (grad / ti.sqrt(grad.dot(grad) + 1e-12))
+            v_tool = (R1 @ local + t1 - xw) / dt
+            rel = v - v_tool
+            vn = rel.dot(normal)
+            if vn < 0:
+                vt = rel - vn * normal
+                vt_norm = ti.sqrt(vt.dot(vt) + 1e-20)
+                vt_new = vt * ti.max(0.0, 1.0 + self.tool_friction[b] * vn / vt_norm)
+                out = v_tool + rel * (1 - influence) + vt_new * influence
+        return out
+
+    @ti.kernel
+    def grid_op(self, slot: ti.i32):
+        for b, i, j, k in self.grid_m:
+            dt, gravity, table_friction = self.params[3], self.params[4], self.params[5]
+            origin = ti.Vector([self.origin[0], self.origin[1], self.origin[2]])
+            m = self.grid_m[b, i, j, k]
+            if m > 1e-15:
+                v = self.grid_v_in[b, i, j, k] / m
+                v[2] -= dt * gravity
+                if self.tool_active[b]:
+                    v = self.collide(b, slot, origin + ti.Vector([i, j, k]) * self.dx, v)
+                if k < self.bound and v[2] < 0:  # the table: Coulomb friction, no penetration
+                    vt_norm = ti.sqrt(v[0] * v[0] + v[1] * v[1] + 1e-20)
+                    scale = ti.max(0.0, 1.0 + table_friction * v[2] / vt_norm)
+                    v = ti.Vector([v[0] * scale, v[1] * scale, 0.0])
+                if k > self.n - self.bound and v[2] > 0:
+                    v[2] = 0.0
+                if (i < self.bound and v[0] < 0) or (i > self.n - self.bound and v[0] > 0):
+                    v[0] = 0.0
+                if (j < self.bound and v[1] < 0) or (j > self.n - self.bound and v[1] > 0):
+                    v[1] = 0.0
+                self.grid_v_out[b, i, j, k] = v
+
+    @ti.kernel
+    def g2p(self, f_in: ti.i32, f_out: ti.i32):
+        for b, p in ti.ndrange(self.B, self.N):
+            dt = self.params[3]
+            origin = ti.Vector([self.origin[0], self.origin[1], self.origin[2]])
+            lo = origin + self.dx
+            hi = origin + (self.n - 3) * self.dx
+            xg = (self.x[b, f_in, p] - origin) * self.inv_dx
+            base = ti.cast(ti.floor(xg - 0.5), ti.i32)
+            fx = xg - ti.cast(base, ti.f32)
+            w = [0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1) ** 2, 0.5 * (fx - 0.5) ** 2]
+            new_v = ti.Vector.zero(ti.f32, 3)
+            new_C = ti.Matrix.zero(ti.f32, 3, 3)
+            for i, j, k in ti.static(ti.ndrange(3, 3, 3)):
+                dpos = ti.cast(ti.Vector([i, j, k]), ti.f32) - fx
+                g_v = self.grid_v_out[b, base + ti.Vector([i, j, k])]
+                weight = w[i][0] * w[j][1] * w[k][2]
+                new_v += weight * g_v
+                new_C += 4 * self.inv_dx * weight * g_v.outer_product(dpos)
+            self.v[b, f_out, p] = new_v
+            self.C[b, f_out, p] = new_C
+            self.x[b, f_out, p] = ti.min(ti.max(self.x[b, f_in, p] + dt * new_v, lo), hi)
+
+    @ti.kernel
+    def measure(self, f: ti.i32):
+        """stats[b] = (max particle speed, number of non-finite values) of frame f."""
+        for b in range(self.B):
+            self.stats[b, 0] = 0.0
+            self.stats[b, 1] = 0.0
+        for b, p in ti.ndrange(self.B, self.N):
+            xv = self.x[b, f, p]
+            vv = self.v[b, f, p]
+            bad = 0
+            for d in ti.static(range(3)):
+                if not (ti.abs(xv[d]) < 1e30 and ti.abs(vv[d]) < 1e30):  # false for NaN and inf
+                    bad = 1
+            if bad:
+                ti.atomic_add(self.stats[b, 1], 1.0)
+            else:
+                ti.atomic_max(self.stats[b, 0], vv.norm())
+
+    @ti.kernel
+    def copy_frame(self, f_from: ti.i32, f_to: ti.i32):
+        for b, p in ti.ndrange(self.B, self.N):
+            self.x[b, f_to, p] = self.x[b, f_from, p]
+            self.v[b, f_to, p] = self.v[b, f_from, p]
+            self.C[b, f_to, p] = self.C[b, f_from, p]
+            self.F[b, f_to, p] = self.F[b, f_from, p]
+
+    # ---- one substep ------------------------------------------------------------------------------
+    def substep(self, f_in: int, f_out: int, slot: int) -> None:
+        self.clear_grid()
+        self.trial_strain(f_in)
+        self.svd()
+        self.stress(f_in, f_out)
+        if self.requires_grad:
+            self.p2g(f_in)
+        else:
+            self.p2g_by_env(f_in)
+        self.grid_op(slot)
+        self.g2p(f_in, f_out)
+
+    def substep_grad(self, f_in: int, f_out: int, slot: int) -> None:
+        """Reverse of `substep`: recompute this substep's grid, then back-propagate through it."""
+        self.clear_grid()
+        self.clear_grid_grad()
+        for scratch in (self.F_trial, self.U, self.sig, self.V, self.affine):
+            scratch.grad.fill(0)
+        self.trial_strain(f_in)
+        self.svd()
+        self.stress(f_in, f_out)
+        self.p2g(f_in)
+        self.grid_op(slot)
+        self.g2p.grad(f_in, f_out)
+        self.grid_op.grad(slot)
+        self.p2g.grad(f_in)
+        self.stress.grad(f_in, f_out)
+        self.svd_grad()
+        self.trial_strain.grad(f_in)

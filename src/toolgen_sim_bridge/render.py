@@ -1,0 +1,91 @@
+"""Pictures of rollouts: a PNG with the start, the goal and the end state, and an animated GIF."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from PIL import Image  # noqa: E402
+from scipy.spatial.transform import Rotation  # noqa: E402
+
+DOUGH, GOAL, TOOL = "#c8883a", "#3a7bc8", "#555555"
+
+
+def tool_cloud_world(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """(M, 3) tool-frame points -> world with a (7,) pose."""
+    return Rotation.from_quat(pose[3:]).apply(points) + pose[:3]
+
+
+def _panel(ax, title, dough=None, goal=None, tool=None, limits=None, max_points=3000):
+    rng = np.random.default_rng(0)
+
+    def sub(p):
+        return p[rng.choice(len(p), min(len(p), max_points), replace=False)]
+
+    if goal is not None:
+        g = sub(goal)
+        ax.scatter(g[:, 0], g[:, 1], g[:, 2], s=1, c=GOAL, alpha=0.25 if dough is not None else 0.8, depthshade=False)
+    if dough is not None:
+        d = sub(dough)
+        ax.scatter(d[:, 0], d[:, 1], d[:, 2], s=1, c=DOUGH, depthshade=False)
+    if tool is not None:
+        ax.scatter(tool[:, 0], tool[:, 1], tool[:, 2], s=1, c=TOOL, depthshade=False)
+    if limits is not None:
+        lo, hi = limits
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_zlim(lo[2], hi[2])
+    ax.set_box_aspect((1, 1, 0.6))
+    ax.view_init(elev=30, azim=-60)
+    ax.set_title(title, fontsize=9)
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.set_zticks([])
+
+
+def scene_limits(*clouds: np.ndarray, margin: float = 0.02):
+    allp = np.concatenate([c for c in clouds if c is not None])
+    centre = (allp.max(0) + allp.min(0)) / 2
+    half = max((allp.max(0) - allp.min(0))[:2].max() / 2 + margin, 0.08)
+    return np.array([centre[0] - half, centre[1] - half, 0.0]), np.array(
+        [centre[0] + half, centre[1] + half, 1.2 * half]
+    )
+
+
+def render_summary(path, start, goal, end, tool_start=None, tool_end=None, title="") -> Path:
+    """PNG with three panels: the start (dough + tool), the goal, the end (dough + tool, goal faint)."""
+    limits = scene_limits(start, goal, end)
+    fig = plt.figure(figsize=(10, 3.6))
+    for k, (name, d, g, t) in enumerate(
+        [("start", start, None, tool_start), ("goal", None, goal, None), ("end (goal faint)", end, goal, tool_end)]
+    ):
+        _panel(fig.add_subplot(1, 3, k + 1, projection="3d"), name, d, g, t, limits)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def render_gif(path, frames: np.ndarray, tool_clouds: list[np.ndarray] | None, goal=None, title="", fps=8) -> Path:
+    """Animated GIF of dough frames (T, N, 3) with the tool at each frame and the goal faint."""
+    limits = scene_limits(frames[0], frames[-1], goal)
+    images = []
+    for t, dough in enumerate(frames):
+        fig = plt.figure(figsize=(4.2, 3.6))
+        tool = tool_clouds[t] if tool_clouds is not None else None
+        _panel(fig.add_subplot(projection="3d"), f"{title}  step {t}", dough, goal, tool, limits, max_points=2500)
+        fig.tight_layout()
+        fig.canvas.draw()
+        images.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3]))
+        plt.close(fig)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0, optimize=True)
+    return path

@@ -1,0 +1,44 @@
+"""Explicit Taichi initialisation with a compile cache inside the project."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+ARCHES = ("cpu", "cuda")
+_initialised: str | None = None
+
+
+def default_cache_dir() -> Path:
+    """$TOOLGEN_TAICHI_CACHE, else .cache/taichi at the project root (next to src/)."""
+    env = os.environ.get("TOOLGEN_TAICHI_CACHE")
+    return Path(env) if env else Path(__file__).resolve().parents[2] / ".cache" / "taichi"
+
+
+def init_taichi(arch: str = "cpu", cache_dir: str | Path | None = None, debug: bool = False) -> None:
+    """Initialise Taichi once per process. Calling again with the same arch does nothing."""
+    global _initialised
+    if arch not in ARCHES:
+        raise ValueError(f"unknown Taichi arch {arch!r}; expected one of {ARCHES}")
+    if _initialised is not None:
+        if _initialised != arch:
+            raise RuntimeError(f"Taichi is already initialised for {_initialised}; one arch per process")
+        return
+    import taichi as ti
+
+    cache = Path(cache_dir) if cache_dir else default_cache_dir()
+    cache.mkdir(parents=True, exist_ok=True)
+    ti.init(
+        arch=ti.cpu if arch == "cpu" else ti.cuda,
+        default_fp=ti.f32,
+        offline_cache=True,
+        offline_cache_file_path=str(cache),
+        random_seed=0,
+        debug=debug,
+        log_level=ti.WARN,
+    )
+    _initialised = arch
+
+
+def initialised_arch() -> str | None:
+    return _initialised

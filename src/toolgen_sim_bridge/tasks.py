@@ -1,0 +1,212 @@
+"""The four dough tasks of the paper: samplers of initial configurations and goals, and a scripted skill
+per task that does it with the task's training tool.
+
+Every sampler is a pure function of (seed, n_particles): dough box (size, position), the tool's initial
+pose (where it rests before acting, optionally rotated about a random axis by an angle in [0, 2 pi) for
+the paper's "random initial pose" setting), the reset pose T_0 a demonstration starts from, the skill
+parameters and, for Roll and Cut, a geometric goal (a volume-preserving sheet; the dough with one piece
+pushed away). Scoop goals are where the dough ends up after the scripted skill (as in the release).
+Actions are H = 50 per-step delta poses (see `motion`), within the `cpu`/`paper` per-step limits.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from toolgen_common import HORIZON, TASKS
+from toolgen_sim_bridge.library import TOOLS_BY_NAME, training_tool
+
+TABLE_Z = 0.0
+PARKING_HEIGHT_M = 0.2  # the tool's initial pose is this high above the dough centre
+
+
+class UnknownTaskError(KeyError):
+    def __str__(self) -> str:
+        return f"unknown task {self.args[0]!r}; expected one of {TASKS}"
+
+
+@dataclass(frozen=True)
+class TaskInstance:
+    """One sampled configuration. Poses are (7,): position [m] + quaternion (x, y, z, w), world frame."""
+
+    task: str
+    seed: int
+    particles: np.ndarray  # (N, 3) initial dough particles [m]
+    volume_m3: float
+    dough_size_m: np.ndarray  # (3,) box the particles were drawn in
+    dough_centre_m: np.ndarray  # (3,) centre of that box
+    tool_name: str  # the task's training tool
+    initial_tool_pose: np.ndarray  # where the tool rests before acting
+    reset_pose: np.ndarray  # T_0 of the scripted skill
+    skill: dict = field(default_factory=dict)  # scripted-skill parameters
+    goal: np.ndarray | None = None  # (N, 3) geometric goal; None: the goal is the scripted rollout's end state
+
+
+def pose(position, rotation: Rotation) -> np.ndarray:
+    return np.concatenate([np.asarray(position, dtype=float), rotation.as_quat()])
+
+
+def uniform_box(rng: np.random.Generator, size, centre, n: int) -> np.ndarray:
+    return (rng.uniform(-0.5, 0.5, (n, 3)) * np.asarray(size) + np.asarray(centre)).astype(np.float32)
+
+
+def random_rotation(rng: np.random.Generator) -> Rotation:
+    """About a uniformly random axis by an angle uniform in [0, 2 pi) (the paper's random initial pose)."""
+    axis = rng.normal(size=3)
+    return Rotation.from_rotvec(axis / np.linalg.norm(axis) * rng.uniform(0, 2 * np.pi))
+
+
+def sample_task(task: str, seed: int, n_particles: int, random_initial_pose: bool = False) -> TaskInstance:
+    if task not in TASKS:
+        raise UnknownTaskError(task)
+    rng = np.random.default_rng([TASKS.index(task), seed])
+    instance = _SAMPLERS[task](rng, n_particles)
+    rotation = Rotation.from_quat(instance["reset_pose"][3:])
+    if random_initial_pose:
+        rotation = random_rotation(rng) * rotation
+    centre = instance["dough_centre_m"]
+    initial = pose([centre[0], centre[1], PARKING_HEIGHT_M], rotation)
+    return TaskInstance(task=task, seed=seed, initial_tool_pose=initial, **instance)
+
+
+def _roll(rng, n):
+    size = np.array([rng.uniform(0.09, 0.11), rng.uniform(0.09, 0.11), rng.uniform(0.045, 0.055)])
+    centre = np.array([rng.uniform(-0.01, 0.01), rng.uniform(-0.01, 0.01), size[2] / 2])
+    angle = rng.uniform(-np.pi / 4, np.pi / 4)  # stroke direction about z
+    thickness = rng.uniform(0.018, 0.025)
+    direction = np.array([np.cos(angle), np.sin(angle), 0.0])
+    # Goal: a sheet of the same volume, a little wider than the dough across the stroke, longer along it.
+    width = size[1] * rng.uniform(1.0, 1.15)
+    length = np.prod(size) / (thickness * width)
+    sign = rng.choice([-1.0, 1.0])
+    sheet_centre = centre[:2] + sign * direction[:2] * rng.uniform(0.0, 0.02)
+    local = uniform_box(rng, [length, width, thickness], [0, 0, 0], n)
+    goal = Rotation.from_euler("z", angle).apply(local) + [sheet_centre[0], sheet_centre[1], thickness / 2]
+    radius = TOOLS_BY_NAME["pin_plain"].params["radius"]
+    start = centre - direction * 0.03 * sign
+    reset = pose([start[0], start[1], size[2] + radius + 0.005], Rotation.from_euler("z", angle + np.pi / 2))
+    skill = {"direction": (direction * sign).tolist(), "press_height_m": thickness + radius, "stroke_m": length * 0.45}
+    return dict(
+        particles=uniform_box(rng, size, centre, n),
+        volume_m3=float(np.prod(size)),
+        dough_size_m=size,
+        dough_centre_m=centre,
+        tool_name=training_tool("roll").name,
+        reset_pose=reset,
+        skill=skill,
+        goal=goal.astype(np.float32),
+    )
+
+
+def _cut(rng, n):
+    size = np.array([rng.uniform(0.13, 0.15), rng.uniform(0.13, 0.15), rng.uniform(0.045, 0.055)])
+    centre = np.array([rng.uniform(-0.01, 0.01), rng.uniform(-0.01, 0.01), size[2] / 2])
+    heading = rng.uniform(0, 2 * np.pi)  # the cut plane's normal, pointing at the piece that moves away
+    normal = np.array([np.cos(heading), np.sin(heading), 0.0])
+    offset = rng.uniform(0.015, 0.035)
+    push = rng.uniform(0.03, 0.05)
+    particles = uniform_box(rng, size, centre, n)
+    goal = particles.copy()
+    piece = (particles - centre) @ normal > offset
+    goal[piece] += normal * push
+    blade_height = TOOLS_BY_NAME["knife_chef"].params["blade_height"]
+    point = centre + normal * offset
+    # The blade lies in the tool's x-z plane: turn its normal (local y) onto the cut normal.
+    reset = pose([point[0], point[1], size[2] + blade_height / 2 + 0.01], Rotation.from_euler("z", heading - np.pi / 2))
+    skill = {"normal": normal.tolist(), "push_m": push, "edge_height_m": 0.002, "blade_height_m": blade_height}
+    return dict(
+        particles=particles,
+        volume_m3=float(np.prod(size)),
+        dough_size_m=size,
+        dough_centre_m=centre,
+        tool_name=training_tool("cut").name,
+        reset_pose=reset,
+        skill=skill,
+        goal=goal,
+    )
+
+
+def _scoop(rng, n, tool_name, size_range, height_range, dig_range, lift_m):
+    spec = TOOLS_BY_NAME[tool_name]
+    radius = spec.params["radius"]
+    size = np.array([rng.uniform(*size_range), rng.uniform(*size_range), rng.uniform(*height_range)])
+    centre = np.array([rng.uniform(-0.01, 0.01), rng.uniform(-0.01, 0.01), size[2] / 2])
+    heading = rng.uniform(-np.pi / 6, np.pi / 6)  # direction the scoop moves in, about z
+    entry = centre[:2] + rng.uniform(-0.01, 0.01, 2)
+    # Bowl opening sideways (towards -y of the heading frame), handle along the heading frame's x.
+    rotation = Rotation.from_euler("z", heading) * Rotation.from_euler("x", np.pi / 2)
+    reset = pose([entry[0], entry[1], size[2] + radius + 0.005], rotation)
+    skill = {
+        "heading": heading,
+        "dig_m": rng.uniform(*dig_range) + radius + 0.005,
+        "lift_m": lift_m,
+        "turn_rad": rng.uniform(2.0, 2.3),
+    }
+    return dict(
+        particles=uniform_box(rng, size, centre, n),
+        volume_m3=float(np.prod(size)),
+        dough_size_m=size,
+        dough_centre_m=centre,
+        tool_name=tool_name,
+        reset_pose=reset,
+        skill=skill,
+        goal=None,
+    )
+
+
+def _small_scoop(rng, n):
+    return _scoop(rng, n, training_tool("small_scoop").name, (0.09, 0.11), (0.07, 0.08), (0.025, 0.035), 0.08)
+
+
+def _large_scoop(rng, n):
+    return _scoop(rng, n, training_tool("large_scoop").name, (0.11, 0.13), (0.085, 0.095), (0.02, 0.03), 0.09)
+
+
+_SAMPLERS = {"roll": _roll, "cut": _cut, "small_scoop": _small_scoop, "large_scoop": _large_scoop}
+
+
+# ---- scripted skills ------------------------------------------------------------------------------
+def _segment(delta, steps: int) -> list[np.ndarray]:
+    """`steps` equal actions that add up to `delta` (6,)."""
+    return [np.asarray(delta, dtype=float) / steps] * steps if steps > 0 else []
+
+
+def _steps_for(distance: float, per_step: float) -> int:
+    return max(1, int(np.ceil(abs(distance) / per_step - 1e-9)))
+
+
+def scripted_actions(instance: TaskInstance, horizon: int = HORIZON, max_translation_m: float = 0.01) -> np.ndarray:
+    """(horizon, 6) actions of the task's scripted skill from `instance.reset_pose`."""
+    task, skill, z0 = instance.task, instance.skill, instance.reset_pose[2]
+    step = 0.9 * max_translation_m
+    actions: list[np.ndarray] = []
+    if task == "roll":
+        direction = np.asarray(skill["direction"])
+        down = skill["press_height_m"] - z0
+        actions += _segment([0, 0, down, 0, 0, 0], _steps_for(down, step * 0.5))
+        stroke = skill["stroke_m"]
+        n = _steps_for(stroke, step)
+        for sign in (1, -1, 1):
+            actions += _segment([*(sign * direction * stroke), 0, 0, 0], n)
+    elif task == "cut":
+        normal = np.asarray(skill["normal"])
+        down = skill["edge_height_m"] + skill["blade_height_m"] / 2 - z0
+        actions += _segment([0, 0, down, 0, 0, 0], _steps_for(down, step))
+        actions += _segment([*(normal * skill["push_m"]), 0, 0, 0], _steps_for(skill["push_m"], step * 0.5))
+    else:
+        heading = skill["heading"]
+        forward = np.array([np.cos(heading), np.sin(heading), 0.0])
+        side = np.array([-np.sin(heading), np.cos(heading), 0.0])  # the bowl opening starts facing -side
+        actions += _segment([0, 0, -skill["dig_m"], 0, 0, 0], _steps_for(skill["dig_m"], step))
+        turn = -skill["turn_rad"] * forward  # about the handle: the opening turns from -side through down to up
+        n_turn = _steps_for(skill["turn_rad"], 0.09)
+        drift = -side * 0.025  # move under the dough towards where the opening faced
+        actions += _segment([*drift, *turn], n_turn)
+        actions += _segment([0, 0, skill["lift_m"], 0, 0, 0], _steps_for(skill["lift_m"], step))
+    if len(actions) > horizon:
+        raise ValueError(f"the scripted {task} skill needs {len(actions)} steps, more than the horizon {horizon}")
+    actions += [np.zeros(6)] * (horizon - len(actions))
+    return np.stack(actions)
