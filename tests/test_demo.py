@@ -12,7 +12,8 @@ def test_demo_runs_every_step_and_reports_real_results(tmp_path):
     )  # fmt: skip
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     for text in ("MODEL_NOT_LOADED", "NAN_IN_CLOUD", "launcher exit status after Ctrl-C: 0",
-                 "pose optimisation (fast, H=50)", "executor dry run", "perception:", "not run yet"):  # fmt: skip
+                 "pose optimisation (fast, H=50)", "executor dry run", "perception:", "simulator:",
+                 "not run yet"):  # fmt: skip
         assert text in result.stdout, text
     responses = json.loads((tmp_path / "responses.json").read_text())
     assert responses["alignment"]["max_position_error_mm"] < 5
@@ -21,3 +22,5 @@ def test_demo_runs_every_step_and_reports_real_results(tmp_path):
         abs(responses["perception"]["dough_volume_cm3"] / responses["perception"]["true_dough_volume_cm3"] - 1) < 0.05
     )
     assert (tmp_path / "executor.png").stat().st_size > 10_000
+    assert responses["simulator"]["normalized_chamfer_decrease"] > 0.6
+    assert (tmp_path / "sim_roll.png").stat().st_size > 10_000

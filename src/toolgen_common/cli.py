@@ -3,6 +3,8 @@
 toolgen launch GRAPH              start a node graph (built-in name or YAML file)
 toolgen plan --observation ...    call /plan_tool_trajectory with cloud files, print the answer as JSON
 toolgen clouds publish FILE       publish a recorded cloud latched on a topic
+toolgen sim rollout --task T ...  simulate a task episode (scripted or given actions), print JSON, render
+toolgen sim tools --out DIR       write the procedural tool library as meshes + manifest.json
 toolgen demo                      the main job (`make demo`)
 """
 
@@ -142,11 +144,82 @@ def _cmd_bench(args) -> int:
         from toolgen_perception.offline import run_benchmark
 
         report = run_benchmark(repeats=max(args.repeats, 3))
+    elif args.target == "sim":
+        from toolgen_sim_bridge.bench import run
+
+        report = run()
     else:
         from toolgen_executor.offline import run_benchmark
 
         report = run_benchmark(repeats=max(args.repeats, 3))
     print(json.dumps(report, indent=2 if not args.json else None))
+    return 0
+
+
+def _cmd_sim_rollout(args) -> int:
+    from toolgen_sim_bridge.config import sim_config
+    from toolgen_sim_bridge.rollout import load_actions, load_tool, run_rollout
+    from toolgen_sim_bridge.runtime import init_taichi
+
+    if (args.actions is None) == (not args.scripted):
+        print("toolgen sim rollout: give exactly one of --actions FILE and --scripted", file=sys.stderr)
+        return 2
+    tool_name = args.tool if args.tool or args.tool_mesh else None
+    if tool_name is None and args.tool_mesh is None:
+        from toolgen_sim_bridge.library import training_tool
+
+        tool_name = training_tool(args.task).name
+    config = sim_config(args.profile)
+    tool = load_tool(tool_name, args.tool_mesh, friction=args.friction, resolution=config.sdf_resolution)
+    actions = load_actions(args.actions) if args.actions else None
+    init_taichi(args.arch)
+    result = run_rollout(config, args.task, tool, actions, seed=args.seed, random_initial_pose=args.random_initial_pose)
+    summary = result.summary()
+    if args.render or args.png:
+        from toolgen_sim_bridge.render import VIEW_ELEVATION_DEG, render_gif, render_summary, tool_cloud_world
+
+        clouds = [tool_cloud_world(tool.points, p) for p in result.tool_poses]
+        title = f"{result.task} / {result.tool}  NCD {result.normalized_chamfer_decrease:.2f}"
+        if args.png:
+            summary["png"] = str(
+                render_summary(
+                    args.png,
+                    result.frames[0],
+                    result.goal,
+                    result.frames[-1],
+                    clouds[0],
+                    clouds[-1],
+                    title,
+                    VIEW_ELEVATION_DEG[result.task],
+                )
+            )
+        if args.render:
+            every = max(1, len(result.frames) // 25)
+            summary["gif"] = str(
+                render_gif(
+                    args.render,
+                    result.frames[::every],
+                    clouds[::every],
+                    result.goal,
+                    title,
+                    elevation=VIEW_ELEVATION_DEG[result.task],
+                )
+            )
+    if args.save:
+        import numpy as np
+
+        np.savez_compressed(args.save, frames=result.frames, tool_poses=result.tool_poses, goal=result.goal,
+                            tool_points=tool.points)  # fmt: skip
+        summary["saved"] = args.save
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def _cmd_sim_tools(args) -> int:
+    from toolgen_sim_bridge.library import write_library
+
+    manifest = write_library(args.out, suffix=args.format)
+    print(json.dumps({"manifest": str(manifest)}))
     return 0
 
 
@@ -227,8 +300,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stop-at-waypoints", action="store_true")
     p.set_defaults(func=_cmd_execute)
 
+    sim = sub.add_parser("sim", help="the dough simulator").add_subparsers(dest="sim_command", required=True)
+    p = sim.add_parser("rollout", help="simulate one task episode, print a JSON summary (normalized Chamfer decrease)")
+    p.add_argument("--task", required=True, choices=["roll", "cut", "small_scoop", "large_scoop"])
+    p.add_argument("--tool", help="library tool name (default: the task's training tool)")
+    p.add_argument("--tool-mesh", help="your own tool mesh (.obj/.ply/.stl, metres, origin at the working point)")
+    p.add_argument("--friction", type=float, default=0.0, help="tool friction for --tool-mesh")
+    p.add_argument("--actions", help="(50, 6) actions [dx dy dz m, rx ry rz rad] per step (.npy, .txt, .csv)")
+    p.add_argument("--scripted", action="store_true", help="use the task's scripted skill")
+    p.add_argument("--seed", type=int, default=0, help="task configuration seed")
+    p.add_argument("--random-initial-pose", action="store_true", help="rotate the tool's initial pose randomly")
+    p.add_argument("--profile", choices=["cpu", "paper"], default="cpu")
+    p.add_argument("--arch", choices=["cpu", "cuda"], default="cpu")
+    p.add_argument("--render", metavar="GIF", help="animated GIF of the rollout")
+    p.add_argument("--png", help="PNG with the start, the goal and the end")
+    p.add_argument("--save", metavar="NPZ", help="save frames, tool poses, goal and tool points")
+    p.set_defaults(func=_cmd_sim_rollout)
+    p = sim.add_parser("tools", help="write the tool library as meshes plus manifest.json")
+    p.add_argument("--out", required=True)
+    p.add_argument("--format", choices=[".obj", ".ply", ".stl"], default=".obj")
+    p.set_defaults(func=_cmd_sim_tools)
+
     p = sub.add_parser("bench", help="benchmarks that print JSON")
-    p.add_argument("target", choices=["pose-opt", "executor", "perception"])
+    p.add_argument("target", choices=["pose-opt", "executor", "perception", "sim"])
     p.add_argument("--json", action="store_true", help="one-line JSON (default: indented)")
     p.add_argument("--problems", type=int, default=3, help="number of synthetic problems")
     p.add_argument("--repeats", type=int, default=3, help="timed runs of the fast optimiser per problem")

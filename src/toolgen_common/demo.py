@@ -86,6 +86,24 @@ def perceive_synthetic_scene(out: Path) -> dict:
     return report
 
 
+def simulate_scripted_roll(out: Path) -> dict:
+    """The dough simulator (cpu profile): the scripted Roll skill with the training rolling pin, rendered."""
+    from toolgen_sim_bridge.config import sim_config
+    from toolgen_sim_bridge.library import load_library_tool
+    from toolgen_sim_bridge.render import VIEW_ELEVATION_DEG, render_summary, tool_cloud_world
+    from toolgen_sim_bridge.rollout import run_rollout
+    from toolgen_sim_bridge.runtime import init_taichi
+
+    init_taichi("cpu")
+    tool = load_library_tool("pin_plain")
+    result = run_rollout(sim_config("cpu"), "roll", tool, seed=0)
+    clouds = [tool_cloud_world(tool.points, pose) for pose in result.tool_poses[[0, -1]]]
+    render_summary(out / "sim_roll.png", result.frames[0], result.goal, result.frames[-1], *clouds,
+                   title=f"roll / pin_plain  NCD {result.normalized_chamfer_decrease:.2f}",
+                   elevation=VIEW_ELEVATION_DEG["roll"])  # fmt: skip
+    return result.summary()
+
+
 def run_demo(out_dir: str = "out/demo") -> int:
     from toolgen_planner.client import PlanRequestSpec, build_request, call_plan_service, response_summary
 
@@ -126,11 +144,14 @@ def run_demo(out_dir: str = "out/demo") -> int:
     results["executor"] = plan_tool_sweep(out)
     print("[demo] step 6: perception: three ray-cast depth-camera clouds (perturbed calibration) -> dough cloud")
     results["perception"] = perceive_synthetic_scene(out)
+    print("[demo] step 7: dough simulator: the scripted Roll skill with the training rolling pin (Taichi MPM, cpu)")
+    results["simulator"] = simulate_scripted_roll(out)
     (out / "responses.json").write_text(json.dumps(results, indent=2) + "\n")
     valid, nan = results["valid_request"], results["nan_request"]
     print("\n[demo] what ran: setup, the launcher, a real planner node process, two service calls over DDS,")
     print("[demo]           the fast sequential pose optimiser on a problem with a known answer, and the")
-    print("[demo]           executor pipeline (IK, smoothing, checks) and the perception pipeline offline")
+    print("[demo]           executor pipeline (IK, smoothing, checks), the perception pipeline offline and")
+    print("[demo]           one simulated Roll episode")
     print(f"[demo] valid request  -> {valid['error_name']}: {valid['message']}")
     print(f"[demo]                   round trip {valid['round_trip_s']:.2f} s (includes DDS discovery)")
     print(f"[demo] NaN request    -> {nan['error_name']}: {nan['message']}")
@@ -153,8 +174,14 @@ def run_demo(out_dir: str = "out/demo") -> int:
         f"[demo] perception: {pr['timings_s']['total_s']:.2f} s, ICP corrections {corrections}; dough "
         f"{pr['dough_volume_cm3']:.1f} cm3 (true {pr['true_dough_volume_cm3']:.1f}), tool {pr['tool_points']} points"
     )
-    print("[demo] not run yet: ToolGen generation (no trained weights in this build) and the simulator; the")
-    print("[demo]              planner produced no trajectory for the dough request, so nothing was executed.")
+    sim = results["simulator"]
+    print(
+        f"[demo] simulator: {sim['steps']} steps of {sim['sim']['substeps_per_step']} substeps, "
+        f"{sim['sim']['n_particles']} particles, {sim['wall_s']:.1f} s; normalized Chamfer decrease to the rolled "
+        f"sheet {sim['normalized_chamfer_decrease']:.2f}"
+    )
+    print("[demo] not run yet: ToolGen generation (no trained weights in this build) and the sim-bridge node;")
+    print("[demo]              the planner produced no trajectory for the dough request, so nothing was executed.")
     print(f"[demo] files: {out}/observation.npy goal.npy tool.npy responses.json alignment_poses.npy executor.png,")
-    print(f"[demo]        {out}/perception/ (camera clouds, rig.yaml, dough.ply, tool.ply)")
+    print(f"[demo]        {out}/perception/ (camera clouds, rig.yaml, dough.ply, tool.ply), {out}/sim_roll.png")
     return 0 if launcher_status == 0 and nan["error_name"] == "NAN_IN_CLOUD" else 1

@@ -30,3 +30,21 @@ def pose_matrix(translation, quaternion_xyzw=(0.0, 0.0, 0.0, 1.0), name: str = "
 def pose_vectors(T: np.ndarray) -> tuple[list[float], list[float]]:
     """(4, 4) -> (translation [x, y, z], quaternion [x, y, z, w])."""
     return [float(v) for v in T[:3, 3]], [float(v) for v in Rotation.from_matrix(T[:3, :3]).as_quat()]
+
+
+def look_at_camera(target, azimuth: float, distance: float, elevation_deg: float, aim_offset=(0.0, 0.0, 0.0)):
+    """Camera -> world pose of a camera on a sphere around `target` looking at target + aim_offset.
+
+    Optical frame as OpenCV / ROS *_optical_frame: z forward, x right, y down; world z is up.
+    """
+    target = np.asarray(target, dtype=float)
+    e = np.radians(elevation_deg)
+    position = target + distance * np.array([np.cos(e) * np.cos(azimuth), np.cos(e) * np.sin(azimuth), np.sin(e)])
+    forward = target + np.asarray(aim_offset) - position
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, [0, 0, 1.0])
+    right /= np.linalg.norm(right)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([right, np.cross(forward, right), forward], axis=1)
+    T[:3, 3] = position
+    return T

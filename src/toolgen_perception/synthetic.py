@@ -14,6 +14,7 @@ import numpy as np
 import open3d as o3d
 from scipy.spatial.transform import Rotation
 
+from toolgen_common.poses import look_at_camera
 from toolgen_perception.rig import Camera, Rig
 
 DOUGH_CENTRE = np.array([0.5, 0.0, 0.0])  # on the table, base frame [m]
@@ -49,17 +50,7 @@ def table() -> o3d.geometry.TriangleMesh:
 
 def camera_pose(azimuth: float, distance: float = 0.7, elevation_deg: float = 50.0) -> np.ndarray:
     """Camera -> base pose looking at the dough (camera z forward, x right, y down; OpenCV)."""
-    e = np.radians(elevation_deg)
-    position = DOUGH_CENTRE + distance * np.array([np.cos(e) * np.cos(azimuth), np.cos(e) * np.sin(azimuth), np.sin(e)])
-    forward = DOUGH_CENTRE + [0, 0, 0.02] - position
-    forward /= np.linalg.norm(forward)
-    right = np.cross(forward, [0, 0, 1.0])
-    right /= np.linalg.norm(right)
-    down = np.cross(forward, right)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([right, down, forward], axis=1)
-    T[:3, 3] = position
-    return T
+    return look_at_camera(DOUGH_CENTRE, azimuth, distance, elevation_deg, aim_offset=(0, 0, 0.02))
 
 
 @dataclass(frozen=True)

@@ -175,9 +175,9 @@ def novel_tools(task: str) -> list[ToolSpec]:
     return [spec for spec in LIBRARY if task in spec.novel_for]
 
 
-class UnknownToolError(KeyError):
-    def __str__(self) -> str:
-        return f"unknown tool {self.args[0]!r}; the library has: {', '.join(TOOLS_BY_NAME)}"
+class UnknownToolError(ValueError):
+    def __init__(self, name: str):
+        super().__init__(f"unknown tool {name!r}; the library has: {', '.join(TOOLS_BY_NAME)}")
 
 
 def load_library_tool(name: str, resolution: int = 64, n_points: int = 1000) -> Tool:

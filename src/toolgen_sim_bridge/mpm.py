@@ -234,8 +234,10 @@ class MPMSolver:
         d, grad = self.sdf_lookup(b, local)
         d -= margin
         out = v
+        # Hard contact touches nodes inside the (inflated) tool only; soft contact fades out with distance
+        # and has no cut-off, so the velocity (and its gradient) is continuous in the tool pose.
         influence = ti.min(ti.exp(-d * softness), 1.0)
-        if d <= 0 or (softness > 0 and influence > 0.1):
+        if d <= 0 or softness > 0:
             normal = R0 @ (grad / ti.sqrt(grad.dot(grad) + 1e-12))
             v_tool = (R1 @ local + t1 - xw) / dt
             rel = v - v_tool

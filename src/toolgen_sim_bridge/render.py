@@ -13,6 +13,7 @@ from PIL import Image  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 DOUGH, GOAL, TOOL = "#c8883a", "#3a7bc8", "#555555"
+VIEW_ELEVATION_DEG = {"roll": 35.0, "cut": 70.0, "small_scoop": 20.0, "large_scoop": 20.0}
 
 
 def tool_cloud_world(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
@@ -20,7 +21,7 @@ def tool_cloud_world(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
     return Rotation.from_quat(pose[3:]).apply(points) + pose[:3]
 
 
-def _panel(ax, title, dough=None, goal=None, tool=None, limits=None, max_points=3000):
+def _panel(ax, title, dough=None, goal=None, tool=None, limits=None, max_points=3000, elevation=30.0):
     rng = np.random.default_rng(0)
 
     def sub(p):
@@ -40,7 +41,7 @@ def _panel(ax, title, dough=None, goal=None, tool=None, limits=None, max_points=
         ax.set_ylim(lo[1], hi[1])
         ax.set_zlim(lo[2], hi[2])
     ax.set_box_aspect((1, 1, 0.6))
-    ax.view_init(elev=30, azim=-60)
+    ax.view_init(elev=elevation, azim=-60)
     ax.set_title(title, fontsize=9)
     ax.set_xticks([])
     ax.set_yticks([])
@@ -56,14 +57,15 @@ def scene_limits(*clouds: np.ndarray, margin: float = 0.02):
     )
 
 
-def render_summary(path, start, goal, end, tool_start=None, tool_end=None, title="") -> Path:
-    """PNG with three panels: the start (dough + tool), the goal, the end (dough + tool, goal faint)."""
+def render_summary(path, start, goal, end, tool_start=None, tool_end=None, title="", elevation=30.0) -> Path:
+    """PNG with three panels: the start (dough + tool), the goal, the end (dough + tool, goal faint).
+    A high `elevation` [deg] looks down on the table (a cut shows best from above)."""
     limits = scene_limits(start, goal, end)
     fig = plt.figure(figsize=(10, 3.6))
     for k, (name, d, g, t) in enumerate(
         [("start", start, None, tool_start), ("goal", None, goal, None), ("end (goal faint)", end, goal, tool_end)]
     ):
-        _panel(fig.add_subplot(1, 3, k + 1, projection="3d"), name, d, g, t, limits)
+        _panel(fig.add_subplot(1, 3, k + 1, projection="3d"), name, d, g, t, limits, elevation=elevation)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     path = Path(path)
@@ -73,14 +75,16 @@ def render_summary(path, start, goal, end, tool_start=None, tool_end=None, title
     return path
 
 
-def render_gif(path, frames: np.ndarray, tool_clouds: list[np.ndarray] | None, goal=None, title="", fps=8) -> Path:
+def render_gif(
+    path, frames: np.ndarray, tool_clouds: list[np.ndarray] | None, goal=None, title="", fps=8, elevation=30.0
+) -> Path:
     """Animated GIF of dough frames (T, N, 3) with the tool at each frame and the goal faint."""
     limits = scene_limits(frames[0], frames[-1], goal)
     images = []
     for t, dough in enumerate(frames):
         fig = plt.figure(figsize=(4.2, 3.6))
         tool = tool_clouds[t] if tool_clouds is not None else None
-        _panel(fig.add_subplot(projection="3d"), f"{title}  step {t}", dough, goal, tool, limits, max_points=2500)
+        _panel(fig.add_subplot(projection="3d"), f"{title}  step {t}", dough, goal, tool, limits, 2500, elevation)
         fig.tight_layout()
         fig.canvas.draw()
         images.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3]))

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
+import sys
 from pathlib import Path
 
 ARCHES = ("cpu", "cuda")
@@ -24,10 +26,16 @@ def init_taichi(arch: str = "cpu", cache_dir: str | Path | None = None, debug: b
         if _initialised != arch:
             raise RuntimeError(f"Taichi is already initialised for {_initialised}; one arch per process")
         return
-    import taichi as ti
-
     cache = Path(cache_dir) if cache_dir else default_cache_dir()
     cache.mkdir(parents=True, exist_ok=True)
+    with contextlib.redirect_stdout(sys.stderr):  # Taichi's banner would spoil JSON printed on stdout
+        _init(arch, cache, debug)
+    _initialised = arch
+
+
+def _init(arch: str, cache: Path, debug: bool) -> None:
+    import taichi as ti
+
     ti.init(
         arch=ti.cpu if arch == "cpu" else ti.cuda,
         default_fp=ti.f32,
@@ -37,7 +45,6 @@ def init_taichi(arch: str = "cpu", cache_dir: str | Path | None = None, debug: b
         debug=debug,
         log_level=ti.WARN,
     )
-    _initialised = arch
 
 
 def initialised_arch() -> str | None:

@@ -23,9 +23,9 @@ TABLE_Z = 0.0
 PARKING_HEIGHT_M = 0.2  # the tool's initial pose is this high above the dough centre
 
 
-class UnknownTaskError(KeyError):
-    def __str__(self) -> str:
-        return f"unknown task {self.args[0]!r}; expected one of {TASKS}"
+class UnknownTaskError(ValueError):
+    def __init__(self, task: str):
+        super().__init__(f"unknown task {task!r}; expected one of {TASKS}")
 
 
 @dataclass(frozen=True)

@@ -221,17 +221,28 @@ def make_tool(
     spacing = (hi - lo) / (resolution - 1)
     axes = [lo[d] + spacing[d] * np.arange(resolution) for d in range(3)]
     query = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3).astype(np.float32)
-    sdf = np.full(len(query), np.inf, dtype=np.float32)
+    scenes = []
     for part in parts:
         scene = o3d.t.geometry.RaycastingScene()
         scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(part.to_open3d()))
-        sdf = np.minimum(sdf, scene.compute_signed_distance(o3d.core.Tensor(query)).numpy())
+        scenes.append(scene)
+
+    def union_sdf(points: np.ndarray) -> np.ndarray:
+        values = [sc.compute_signed_distance(o3d.core.Tensor(points.astype(np.float32))).numpy() for sc in scenes]
+        return np.min(values, axis=0)
+
+    sdf = union_sdf(query)
+    # Surface points of one part that lie inside another part are not on the tool's surface: drop them.
+    candidates = surface_points(mesh, 4 * n_points, seed)
+    on_surface = candidates[union_sdf(candidates) > -1e-4]
+    if len(on_surface) < n_points:
+        raise ToolMeshError(f"tool {name!r}: too little exposed surface to sample {n_points} points")
     return Tool(
         name=name,
         mesh=mesh,
         sdf=sdf.reshape(resolution, resolution, resolution),
         sdf_lo=lo.astype(np.float32),
         sdf_spacing=spacing.astype(np.float32),
-        points=surface_points(mesh, n_points, seed).astype(np.float32),
+        points=on_surface[:n_points].astype(np.float32),
         friction=float(friction),
     )

@@ -1,0 +1,143 @@
+"""One simulated episode end to end: sample a task, load a tool, run scripted or given actions, score the
+result with the paper's metric and optionally render it. What `toolgen sim rollout` runs."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from toolgen_common import HORIZON
+from toolgen_planner.geometry import normalized_chamfer_decrease, task_chamfer
+from toolgen_sim_bridge.config import SimConfig
+from toolgen_sim_bridge.env import DoughSim, Scene
+from toolgen_sim_bridge.library import load_library_tool
+from toolgen_sim_bridge.tasks import TaskInstance, sample_task, scripted_actions
+from toolgen_sim_bridge.tools import Tool, load_mesh, make_tool
+
+SETTLE_STEPS = 10  # zero-action steps with the tool lifted out before the episode (as the release)
+
+
+class ActionsFileError(ValueError):
+    """An actions file is missing or not a (steps, 6) array."""
+
+
+def load_actions(path: str | Path) -> np.ndarray:
+    """(T, 6) actions from .npy, or from text (.txt/.csv, one step per row)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ActionsFileError(f"{path}: no such actions file")
+    try:
+        actions = (
+            np.load(path)
+            if path.suffix == ".npy"
+            else np.loadtxt(path, delimiter="," if path.suffix == ".csv" else None)
+        )
+    except ValueError as exc:
+        raise ActionsFileError(f"{path}: cannot parse actions ({exc})") from exc
+    actions = np.atleast_2d(np.asarray(actions, dtype=np.float64))
+    if actions.ndim != 2 or actions.shape[1] != 6:
+        raise ActionsFileError(f"{path}: actions must be (steps, 6) [dx dy dz rx ry rz], got {actions.shape}")
+    if not np.isfinite(actions).all():
+        raise ActionsFileError(f"{path}: actions contain NaN or inf")
+    return actions
+
+
+def load_tool(
+    name: str | None = None, mesh_path: str | Path | None = None, friction: float = 0.0, resolution: int = 64
+) -> Tool:
+    """A library tool by name, or a user mesh (OBJ/PLY/STL, metres, tool frame at the working point)."""
+    if (name is None) == (mesh_path is None):
+        raise ValueError("give exactly one of a library tool name and a mesh path")
+    if name is not None:
+        return load_library_tool(name, resolution=resolution)
+    return make_tool(Path(mesh_path).stem, load_mesh(mesh_path), friction=friction, resolution=resolution)
+
+
+@dataclass
+class RolloutResult:
+    task: str
+    tool: str
+    seed: int
+    normalized_chamfer_decrease: float
+    chamfer_start: float
+    chamfer_end: float
+    goal_source: str  # "geometric" or "scripted rollout of <tool>"
+    wall_s: float
+    frames: np.ndarray  # (T + 1, N, 3) dough particles [m]
+    tool_poses: np.ndarray  # (T + 1, 7)
+    goal: np.ndarray  # (N, 3)
+    config: dict = field(default_factory=dict)
+
+    def summary(self) -> dict:
+        return {
+            "task": self.task,
+            "tool": self.tool,
+            "seed": self.seed,
+            "steps": len(self.frames) - 1,
+            "normalized_chamfer_decrease": round(self.normalized_chamfer_decrease, 4),
+            "chamfer_start_m2": self.chamfer_start,
+            "chamfer_end_m2": self.chamfer_end,
+            "goal": self.goal_source,
+            "wall_s": round(self.wall_s, 2),
+            "sim": self.config,
+        }
+
+
+def simulate(sim: DoughSim, instance: TaskInstance, tool: Tool, actions: np.ndarray):
+    """Settle, teleport the tool to the reset pose, run the actions: (frames (T+1, N, 3), poses (T+1, 7))."""
+    sim.reset([Scene(instance.particles, instance.volume_m3, tool, instance.reset_pose)], settle_steps=SETTLE_STEPS)
+    frames, poses = [sim.particles()[0]], [sim.tool_poses()[0]]
+    for action in actions:
+        sim.step(action[None])
+        frames.append(sim.particles()[0])
+        poses.append(sim.tool_poses()[0])
+    return np.stack(frames), np.stack(poses)
+
+
+def chamfer_scores(start: np.ndarray, end: np.ndarray, goal: np.ndarray) -> tuple[float, float, float]:
+    s, e, g = (torch.from_numpy(np.asarray(a, dtype=np.float64)) for a in (start, end, goal))
+    return float(normalized_chamfer_decrease(s, e, g)), float(task_chamfer(s, g)), float(task_chamfer(e, g))
+
+
+def run_rollout(
+    config: SimConfig,
+    task: str,
+    tool: Tool,
+    actions: np.ndarray | None = None,
+    seed: int = 0,
+    random_initial_pose: bool = False,
+) -> RolloutResult:
+    """actions None: the task's scripted skill. Scoop goals come from the scripted skill with the task's
+    training tool (simulated first when the rollout's own tool or actions differ)."""
+    started = time.perf_counter()
+    instance = sample_task(task, seed, config.n_particles, random_initial_pose=random_initial_pose)
+    sim = DoughSim(config, 1)
+    scripted = scripted_actions(instance, HORIZON, config.max_step_translation_m)
+    actions = scripted if actions is None else np.asarray(actions, dtype=np.float64)
+    frames, poses = simulate(sim, instance, tool, actions)
+    if instance.goal is not None:
+        goal, source = instance.goal, "geometric"
+    elif tool.name == instance.tool_name and np.array_equal(actions, scripted):
+        goal, source = frames[-1], f"scripted rollout of {instance.tool_name}"
+    else:
+        goal = simulate(sim, instance, load_library_tool(instance.tool_name, config.sdf_resolution), scripted)[0][-1]
+        source = f"scripted rollout of {instance.tool_name}"
+    ncd, cd0, cdh = chamfer_scores(frames[0], frames[-1], goal)
+    return RolloutResult(
+        task,
+        tool.name,
+        seed,
+        ncd,
+        cd0,
+        cdh,
+        source,
+        time.perf_counter() - started,
+        frames,
+        poses,
+        goal,
+        config.describe(),
+    )

@@ -1,0 +1,67 @@
+"""Gradients of a loss on the dough with respect to the actions, against finite differences.
+
+Slow: the reverse-mode kernels compile in about 95 s with an empty Taichi cache (5 s warm) and CI starts
+with an empty cache, so this runs with `make test-slow`.
+"""
+
+import numpy as np
+import pytest
+import torch
+
+from toolgen_sim_bridge.config import sim_config
+
+pytestmark = pytest.mark.slow
+
+# Small and soft-contact: a 32^3 grid (1 cm cells), 512 particles, 3 steps of 8 substeps.
+CONFIG = sim_config("cpu", grid_size=32, n_particles=512, substeps_per_step=8, substep_dt_s=4e-4,
+                    contact_softness_per_m=1300.0, max_step_translation_m=0.004, max_step_rotation_rad=0.03,
+                    sdf_resolution=32)  # fmt: skip
+
+
+def test_action_gradients_match_finite_differences():
+    from toolgen_sim_bridge.runtime import init_taichi
+
+    init_taichi("cpu")
+    from toolgen_sim_bridge.env import DoughSim, Scene
+    from toolgen_sim_bridge.library import load_library_tool
+
+    rng = np.random.default_rng(0)
+    particles = rng.uniform([-0.03, -0.03, 0.0], [0.03, 0.03, 0.03], (CONFIG.n_particles, 3)).astype(np.float32)
+    pin = load_library_tool("pin_plain", resolution=CONFIG.sdf_resolution)
+    scene = Scene(particles, 0.06 * 0.06 * 0.03, pin, np.array([0, 0, 0.052, 0, 0, 0, 1.0]))
+    goal = torch.from_numpy(particles.astype(np.float64)) + torch.tensor([0.01, 0.0, -0.005])
+    sim = DoughSim(CONFIG, 1, requires_grad=True, horizon=3)
+
+    def rollout(actions):
+        sim.reset([scene])
+        return sim.differentiable_rollout(actions)  # (1, 4, N, 3): the dough after every step
+
+    def to_goal(actions):
+        states = rollout(actions)
+        return ((states[:, -1] - goal) ** 2).sum(-1).mean() + 0.1 * ((states[:, 1] - goal) ** 2).sum(-1).mean()
+
+    def mean_y(actions):
+        return rollout(actions)[:, -1, :, 1].mean()
+
+    def central_difference(loss, actions, step, dim, eps):
+        plus, minus = actions.detach().clone(), actions.detach().clone()
+        plus[0, step, dim] += eps
+        minus[0, step, dim] -= eps
+        with torch.no_grad():
+            return float((loss(plus) - loss(minus)) / (2 * eps))
+
+    start = torch.tensor([[[0.002, 0.001, -0.003, 0.0, 0.01, 0.0]] * 3], dtype=torch.float64)
+    for loss, checks in (
+        # Pressing (z), pushing along the pin's axis (x) and tilting it (ry): smooth, eps 1e-4 m / 1e-3 rad.
+        (to_goal, [(s, d, 1e-4) for s in range(3) for d in (0, 2)] + [(0, 4, 1e-3)]),
+        # Pushing across the pin (y) is stiff: central differences approach the gradient only at small eps
+        # (0.089, 0.101, 0.154 at 3e-4, 1e-4, 3e-5 m against 0.153), so check it at 3e-5 m.
+        (mean_y, [(0, 1, 3e-5)]),
+    ):
+        actions = start.clone().requires_grad_(True)
+        loss(actions).backward()
+        analytic = actions.grad[0].numpy()
+        assert np.isfinite(analytic).all()
+        for step, dim, eps in checks:
+            numeric = central_difference(loss, actions, step, dim, eps)
+            assert numeric == pytest.approx(analytic[step, dim], rel=0.05), (loss.__name__, step, dim)

@@ -1,0 +1,178 @@
+"""The MPM simulator itself (Taichi on the CPU, in this process): conservation, contact, determinism,
+batching, faults, and each task's scripted skill doing its task."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from toolgen_common import TASKS
+from toolgen_sim_bridge.config import sim_config
+from toolgen_sim_bridge.env import ActionLimitError, SceneError, SimulationDivergedError
+from toolgen_sim_bridge.library import LIBRARY, load_library_tool
+from toolgen_sim_bridge.rollout import SETTLE_STEPS, chamfer_scores
+from toolgen_sim_bridge.tasks import sample_task, scripted_actions
+
+CONFIG = sim_config("cpu")
+
+
+@pytest.fixture(scope="module")
+def DoughSim():
+    from toolgen_sim_bridge.runtime import init_taichi
+
+    init_taichi("cpu")
+    from toolgen_sim_bridge import env
+
+    return env.DoughSim
+
+
+def roll_scene(seed=0, press=0.0):
+    from toolgen_sim_bridge.env import Scene
+
+    instance = sample_task("roll", seed, CONFIG.n_particles)
+    pose = instance.reset_pose.copy()
+    pose[2] -= press
+    return Scene(instance.particles, instance.volume_m3, load_library_tool("pin_plain"), pose), instance
+
+
+def local_sdf(tool, pose, points):
+    return tool.signed_distance(Rotation.from_quat(pose[3:]).inv().apply(points - pose[:3]))
+
+
+def test_taichi_is_not_initialised_on_import():
+    import toolgen_sim_bridge.env  # noqa: F401
+    from toolgen_sim_bridge import runtime
+
+    assert runtime.initialised_arch() in (None, "cpu")  # only the fixture initialises it
+
+
+def test_mass_is_conserved_and_the_pin_does_not_penetrate(DoughSim):
+    scene, instance = roll_scene()
+    sim = DoughSim(CONFIG, 1)
+    sim.reset([scene], settle_steps=2)
+    actions = scripted_actions(instance)[:12]  # press down, then roll
+    for action in actions:
+        sim.step(action[None])
+        assert sim.grid_mass()[0] == pytest.approx(sim.particle_mass()[0], rel=1e-4)
+    particles = sim.particles()[0]
+    assert (particles[:, 2] > -0.5 * CONFIG.dx).all()  # nothing sank through the table
+    depth = -local_sdf(scene.tool, sim.tool_poses()[0], particles)
+    assert depth.max() < CONFIG.dx  # within one cell of the pin's surface at most
+    pin_bottom = sim.tool_poses()[0][2] - 0.025
+    assert pin_bottom < scene.particles[:, 2].max() - 0.015  # the pin did press into the dough
+
+
+def test_same_seed_same_rollout_and_batched_equals_single(DoughSim):
+    actions = scripted_actions(roll_scene(0)[1])[:6]
+    singles = []
+    for seed in (0, 1):
+        sim = DoughSim(CONFIG, 1)
+        sim.reset([roll_scene(seed)[0]])
+        singles.append(sim.rollout(actions[None])[0])
+    again = DoughSim(CONFIG, 1)
+    again.reset([roll_scene(0)[0]])
+    assert np.array_equal(again.rollout(actions[None])[0], singles[0])  # bitwise deterministic
+    batched = DoughSim(CONFIG, 2)
+    batched.reset([roll_scene(0)[0], roll_scene(1)[0]])
+    both = batched.rollout(np.stack([actions, actions]))
+    # Equal up to float32 rounding: kernels compiled for another batch size may order operations differently.
+    assert np.abs(both - np.stack(singles)).max() < 1e-6  # metres
+    assert not np.array_equal(singles[0], singles[1])
+
+
+def test_paper_profile_steps_on_the_cpu(DoughSim):
+    """The GPU profile's shapes (128^3 grid, 30k particles, 39 substeps) are valid kernels on the CPU too."""
+    from toolgen_sim_bridge.env import Scene
+
+    config = sim_config("paper")
+    instance = sample_task("small_scoop", 0, config.n_particles)
+    sim = DoughSim(config, 1)
+    sim.reset(
+        [Scene(instance.particles, instance.volume_m3, load_library_tool(instance.tool_name), instance.reset_pose)]
+    )
+    sim.step(np.array([[0.0, 0.0, -0.005, 0.0, 0.0, 0.0]]))
+    assert sim.grid_mass()[0] == pytest.approx(sim.particle_mass()[0], rel=1e-4)
+    assert np.isfinite(sim.particles()).all()
+
+
+def test_nan_and_exploding_states_name_the_step(DoughSim):
+    sim = DoughSim(CONFIG, 1)
+    sim.reset([roll_scene()[0]])
+    sim.step(np.zeros((1, 6)))
+    v = sim.solver.v.to_numpy()
+    v[0, sim.frame, 7] = np.nan
+    sim.solver.v.from_numpy(v)
+    with pytest.raises(SimulationDivergedError, match="at step 1 in environment 0: .*NaN"):
+        sim.step(np.zeros((1, 6)))
+    sim.reset([roll_scene()[0]])
+    v = sim.solver.v.to_numpy()
+    v[0, sim.frame] = [0.0, 0.0, 8.0]  # the whole dough flying up faster than the 5 m/s sanity limit
+    sim.solver.v.from_numpy(v)
+    with pytest.raises(SimulationDivergedError, match="at step 0 .* m/s"):
+        sim.step(np.zeros((1, 6)))
+
+
+def test_bad_scenes_and_actions_are_rejected(DoughSim):
+    from dataclasses import replace
+
+    sim = DoughSim(CONFIG, 1)
+    scene = roll_scene()[0]
+    with pytest.raises(SceneError, match="shape"):
+        sim.reset([replace(scene, particles=scene.particles[:100])])
+    with pytest.raises(SceneError, match="NaN"):
+        sim.reset([replace(scene, particles=np.full_like(scene.particles, np.nan))])
+    with pytest.raises(SceneError, match="leave the simulation domain"):
+        sim.reset([replace(scene, particles=scene.particles + [1.0, 0, 0])])
+    with pytest.raises(SceneError, match="unit quaternion"):
+        sim.reset([replace(scene, tool_pose=np.array([0, 0, 0.1, 0, 0, 0, 2.0]))])
+    with pytest.raises(SceneError, match="2 scenes for 1"):
+        sim.reset([scene, scene])
+    sim.reset([scene])
+    with pytest.raises(ActionLimitError, match="rotation"):
+        sim.step(np.array([[0, 0, 0, 0.5, 0, 0]]))
+
+
+def test_every_library_tool_collides(DoughSim):
+    """All tools in one batch: each is pushed 2 cm into a dough block; the dough must move away from it."""
+    from toolgen_sim_bridge.env import Scene
+
+    tools = [load_library_tool(spec.name) for spec in LIBRARY]
+    instance = sample_task("cut", 0, CONFIG.n_particles)
+    scenes = []
+    for tool in tools:
+        lowest = tool.mesh.vertices[:, 2].min()
+        pose = np.array([0.0, 0.0, instance.particles[:, 2].max() - lowest + 0.002, 0, 0, 0, 1])
+        scenes.append(Scene(instance.particles, instance.volume_m3, tool, pose))
+    sim = DoughSim(CONFIG, len(tools))
+    sim.reset(scenes)
+    start = sim.particles()
+    for _ in range(3):
+        sim.step(np.tile([0, 0, -0.007, 0, 0, 0], (len(tools), 1)))
+    end = sim.particles()
+    for b, tool in enumerate(tools):
+        moved = np.linalg.norm(end[b] - start[b], axis=1) > 0.003
+        assert moved.sum() > 50, tool.name
+        depth = -local_sdf(tool, sim.tool_poses()[b], end[b])
+        assert depth.max() < 1.5 * CONFIG.dx, tool.name
+
+
+def test_scripted_skills_do_their_tasks(DoughSim):
+    """The four tasks in one batch of four environments, each with its training tool."""
+    from toolgen_sim_bridge.env import Scene
+
+    instances = [sample_task(task, 0, CONFIG.n_particles) for task in TASKS]
+    sim = DoughSim(CONFIG, len(TASKS))
+    sim.reset([Scene(i.particles, i.volume_m3, load_library_tool(i.tool_name), i.reset_pose) for i in instances],
+              settle_steps=SETTLE_STEPS)  # fmt: skip
+    start = sim.particles()
+    sim.rollout(np.stack([scripted_actions(i) for i in instances]), record_every=50)
+    end = sim.particles()
+    by_task = dict(zip(TASKS, range(len(TASKS)), strict=True))
+    for task in ("roll", "cut"):
+        b = by_task[task]
+        assert chamfer_scores(start[b], end[b], instances[b].goal)[0] > 0.6, task
+    roll_end = end[by_task["roll"]]
+    assert np.percentile(roll_end[:, 2], 95) < 0.7 * instances[0].dough_size_m[2]  # flattened
+    for task in ("small_scoop", "large_scoop"):
+        b = by_task[task]
+        lifted = (end[b][:, 2] > start[b][:, 2].max() + 0.02).sum()
+        assert lifted > 100, f"{task}: only {lifted} particles lifted"

@@ -1,0 +1,85 @@
+"""`toolgen sim rollout`, `toolgen sim tools` and `toolgen bench sim` as a user runs them."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from toolgen_sim_bridge.tools import lathe, save_mesh
+
+
+def toolgen(*args, timeout=600):
+    return subprocess.run([sys.executable, "-m", "toolgen_common.cli", *args], capture_output=True, text=True,
+                          timeout=timeout)  # fmt: skip
+
+
+def test_scripted_rollout_prints_the_metric_and_renders(tmp_path):
+    gif, png = tmp_path / "cut.gif", tmp_path / "cut.png"
+    result = toolgen("sim", "rollout", "--task", "cut", "--scripted", "--render", str(gif), "--png", str(png),
+                     "--save", str(tmp_path / "cut.npz"))  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert summary["tool"] == "knife_chef" and summary["steps"] == 50 and summary["goal"] == "geometric"
+    assert summary["normalized_chamfer_decrease"] > 0.5
+    assert summary["sim"]["profile"] == "cpu"
+    assert Image.open(gif).n_frames > 10 and Image.open(png).size[0] > 500
+    saved = np.load(tmp_path / "cut.npz")
+    assert saved["frames"].shape[0] == 51 and saved["tool_poses"].shape == (51, 7)
+
+
+def test_user_mesh_and_actions_file(tmp_path):
+    mesh = tmp_path / "dowel.stl"
+    body = lathe([(0, -0.1), (0.02, -0.1), (0.02, 0.1), (0, 0.1)])
+    save_mesh(body.transformed(np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]])), mesh)  # along x
+    actions = np.zeros((5, 6))
+    actions[:, 2] = -0.008
+    np.savetxt(tmp_path / "press.csv", actions, delimiter=",")
+    result = toolgen("sim", "rollout", "--task", "roll", "--tool-mesh", str(mesh), "--actions",
+                     str(tmp_path / "press.csv"))  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert summary["tool"] == "dowel" and summary["steps"] == 5
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--task", "roll"], "exactly one of --actions FILE and --scripted"),
+        (["--task", "roll", "--actions", "missing.npy"], "no such actions file"),
+        (["--task", "roll", "--scripted", "--tool", "spork"], "unknown tool 'spork'"),
+        (["--task", "roll", "--scripted", "--tool-mesh", "missing.obj"], "no such mesh file"),
+    ],
+)
+def test_rollout_errors_are_named(args, message, tmp_path):
+    result = subprocess.run([sys.executable, "-m", "toolgen_common.cli", "sim", "rollout", *args], capture_output=True,
+                            text=True, cwd=tmp_path)  # fmt: skip
+    assert result.returncode == 2
+    assert message in result.stderr
+
+
+def test_bad_actions_file_shape(tmp_path):
+    np.save(tmp_path / "a.npy", np.zeros((4, 5)))
+    result = toolgen("sim", "rollout", "--task", "roll", "--actions", str(tmp_path / "a.npy"))
+    assert result.returncode == 2 and "(steps, 6)" in result.stderr
+
+
+def test_tools_command_writes_meshes_and_manifest(tmp_path):
+    result = toolgen("sim", "tools", "--out", str(tmp_path / "lib"), "--format", ".ply")
+    assert result.returncode == 0, result.stderr
+    manifest = json.loads(Path(json.loads(result.stdout)["manifest"]).read_text())
+    assert all((tmp_path / "lib" / e["mesh"]).is_file() for e in manifest["tools"])
+
+
+@pytest.mark.slow
+def test_bench_sim_json():
+    result = toolgen("bench", "sim", "--json")
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    for key in ("particle_substeps_per_s", "batched_particle_substeps_per_s", "ms_per_substep", "episode_s",
+                "compile_cold_s", "compile_warm_s", "peak_rss_mb"):  # fmt: skip
+        assert report[key] > 0, key
+    assert report["compile_warm_s"] < report["compile_cold_s"]
