@@ -164,11 +164,16 @@ def kabsch(source: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | N
 
 # ---------------------------------------------------------------- Chamfer
 def nearest_neighbours(query: torch.Tensor, reference: torch.Tensor, chunk: int = 1024) -> torch.Tensor:
-    """Index of the nearest reference point of every query point (brute force, chunked, no autograd).
+    """Index of the nearest reference point of every query point (exact, no autograd).
 
-    query (..., N, 3), reference (..., M, 3) with matching batch dims -> (..., N) int64. Memory stays at
-    O(batch x chunk x M).
+    query (..., N, 3), reference (..., M, 3) with matching batch dims -> (..., N) int64. Large unbatched
+    CPU clouds go through a k-d tree; otherwise brute force in chunks (memory O(batch x chunk x M)).
     """
+    if query.ndim == 2 and query.device.type == "cpu" and query.shape[0] * reference.shape[0] > 4_000_000:
+        from scipy.spatial import cKDTree
+
+        _, index = cKDTree(reference.detach().numpy()).query(query.detach().numpy(), workers=-1)
+        return torch.from_numpy(index).to(torch.int64)
     with torch.no_grad():
         ref_sq = (reference * reference).sum(-1)[..., None, :]
         parts = []
