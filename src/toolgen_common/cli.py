@@ -5,6 +5,7 @@ toolgen plan --observation ...    call /plan_tool_trajectory with cloud files, p
 toolgen clouds publish FILE       publish a recorded cloud latched on a topic
 toolgen sim rollout --task T ...  simulate a task episode (scripted or given actions), print JSON, render
 toolgen sim tools --out DIR       write the procedural tool library as meshes + manifest.json
+toolgen demos generate|check|oracle  demonstration datasets and the TrajOpt oracle
 toolgen demo                      the main job (`make demo`)
 """
 
@@ -223,6 +224,32 @@ def _cmd_sim_tools(args) -> int:
     return 0
 
 
+def _cmd_demos_generate(args) -> int:
+    from toolgen_sim_bridge.demos import generate
+
+    tasks = args.tasks or ["roll", "cut", "small_scoop", "large_scoop"]
+    report = generate(args.out, args.per_task, tasks, workers=args.workers, ray_address=args.ray_address,
+                      profile=args.profile, base_seed=args.seed, refine_iters=args.refine_iters)  # fmt: skip
+    print(json.dumps(report, indent=2))
+    return 0
+
+
+def _cmd_demos_check(args) -> int:
+    from toolgen_sim_bridge.demos import check
+
+    report = check(args.dir, replay_per_task=args.replay, sheet_per_task=args.sheet)
+    print(json.dumps({k: report[k] for k in ("demos", "invalid", "flagged", "per_task", "files")}, indent=2))
+    return 1 if report["invalid"] or report["flagged"] else 0
+
+
+def _cmd_demos_oracle(args) -> int:
+    from toolgen_sim_bridge.oracle import run_oracle
+
+    report = run_oracle(args.task, args.seeds, args.iterations, n_particles=args.particles, out=args.out)
+    print(json.dumps(report, indent=2))
+    return 0
+
+
 def _cmd_demo(args) -> int:
     from toolgen_common.demo import run_demo
 
@@ -320,6 +347,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     p.add_argument("--format", choices=[".obj", ".ply", ".stl"], default=".obj")
     p.set_defaults(func=_cmd_sim_tools)
+
+    demos = sub.add_parser("demos", help="demonstration datasets").add_subparsers(dest="demos_command", required=True)
+    p = demos.add_parser("generate", help="generate (or resume) a demonstration dataset")
+    p.add_argument("--per-task", type=int, required=True, help="demos per task")
+    p.add_argument("--out", required=True, help="dataset folder (rerun to resume)")
+    p.add_argument("--tasks", nargs="+", choices=["roll", "cut", "small_scoop", "large_scoop"])
+    p.add_argument("--workers", type=int, default=1, help="local worker processes")
+    p.add_argument("--ray-address", help="spread the work over Ray: 'local' (private, 127.0.0.1) or HOST:PORT")
+    p.add_argument("--profile", choices=["cpu", "paper"], default="cpu")
+    p.add_argument("--seed", type=int, default=0, help="demo i uses seed + i")
+    p.add_argument("--refine-iters", type=int, default=0, help="TrajOpt iterations toward the sampled goal (roll, cut)")
+    p.set_defaults(func=_cmd_demos_generate)
+    p = demos.add_parser("check", help="validate, replay a sample, flag degenerate demos, write check.json + PNG")
+    p.add_argument("dir")
+    p.add_argument("--replay", type=int, default=2, help="demos replayed per task")
+    p.add_argument("--sheet", type=int, default=3, help="demos per task on the contact sheet")
+    p.set_defaults(func=_cmd_demos_check)
+    p = demos.add_parser("oracle", help="TrajOpt oracle toward sampled goals: seconds per iteration and the metric")
+    p.add_argument("--task", required=True, choices=["roll", "cut", "small_scoop", "large_scoop"])
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--iterations", type=int, default=20)
+    p.add_argument("--particles", type=int, default=0, help="override the cpu profile's particle count")
+    p.add_argument("--out", help="write the JSON report here too")
+    p.set_defaults(func=_cmd_demos_oracle)
 
     p = sub.add_parser("bench", help="benchmarks that print JSON")
     p.add_argument("target", choices=["pose-opt", "executor", "perception", "sim"])

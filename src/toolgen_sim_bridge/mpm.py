@@ -93,6 +93,9 @@ class MPMSolver:
         for b, i, j, k in self.grid_m:
             self.grid_v_in[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
             self.grid_m[b, i, j, k] = 0.0
+            # Nodes below the mass threshold are not written by grid_op, yet g2p may weigh them (by ~0):
+            # stale values from an earlier substep or episode would make rollouts depend on history.
+            self.grid_v_out[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
 
     @ti.kernel
     def clear_grid_grad(self):

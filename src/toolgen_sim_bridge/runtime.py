@@ -17,8 +17,11 @@ def default_cache_dir() -> Path:
     return Path(env) if env else Path(__file__).resolve().parents[2] / ".cache" / "taichi"
 
 
-def init_taichi(arch: str = "cpu", cache_dir: str | Path | None = None, debug: bool = False) -> None:
-    """Initialise Taichi once per process. Calling again with the same arch does nothing."""
+def init_taichi(
+    arch: str = "cpu", cache_dir: str | Path | None = None, debug: bool = False, cpu_threads: int | None = None
+) -> None:
+    """Initialise Taichi once per process (`cpu_threads`: CPU worker threads, default all cores). Calling
+    again with the same arch does nothing."""
     global _initialised
     if arch not in ARCHES:
         raise ValueError(f"unknown Taichi arch {arch!r}; expected one of {ARCHES}")
@@ -29,14 +32,16 @@ def init_taichi(arch: str = "cpu", cache_dir: str | Path | None = None, debug: b
     cache = Path(cache_dir) if cache_dir else default_cache_dir()
     cache.mkdir(parents=True, exist_ok=True)
     with contextlib.redirect_stdout(sys.stderr):  # Taichi's banner would spoil JSON printed on stdout
-        _init(arch, cache, debug)
+        _init(arch, cache, debug, cpu_threads)
     _initialised = arch
 
 
-def _init(arch: str, cache: Path, debug: bool) -> None:
+def _init(arch: str, cache: Path, debug: bool, cpu_threads: int | None) -> None:
     import taichi as ti
 
+    threads = {"cpu_max_num_threads": cpu_threads} if cpu_threads else {}
     ti.init(
+        **threads,
         arch=ti.cpu if arch == "cpu" else ti.cuda,
         default_fp=ti.f32,
         offline_cache=True,

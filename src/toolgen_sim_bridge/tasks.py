@@ -87,8 +87,14 @@ def _roll(rng, n):
     goal = Rotation.from_euler("z", angle).apply(local) + [sheet_centre[0], sheet_centre[1], thickness / 2]
     radius = TOOLS_BY_NAME["pin_plain"].params["radius"]
     start = centre - direction * 0.03 * sign
-    reset = pose([start[0], start[1], size[2] + radius + 0.005], Rotation.from_euler("z", angle + np.pi / 2))
-    skill = {"direction": (direction * sign).tolist(), "press_height_m": thickness + radius, "stroke_m": length * 0.45}
+    approach = rng.uniform(0.003, 0.015)  # clearance above the dough at the reset pose
+    reset = pose([start[0], start[1], size[2] + radius + approach], Rotation.from_euler("z", angle + np.pi / 2))
+    skill = {
+        "direction": (direction * sign).tolist(),
+        "press_height_m": thickness + radius,
+        "stroke_m": length * 0.45,
+        "passes": int(rng.integers(2, 4)),
+    }
     return dict(
         particles=uniform_box(rng, size, centre, n),
         volume_m3=float(np.prod(size)),
@@ -116,7 +122,12 @@ def _cut(rng, n):
     point = centre + normal * offset
     # The blade lies in the tool's x-z plane: turn its normal (local y) onto the cut normal.
     reset = pose([point[0], point[1], size[2] + blade_height / 2 + 0.01], Rotation.from_euler("z", heading - np.pi / 2))
-    skill = {"normal": normal.tolist(), "push_m": push, "edge_height_m": 0.002, "blade_height_m": blade_height}
+    skill = {
+        "normal": normal.tolist(),
+        "push_m": push,
+        "edge_height_m": rng.uniform(0.001, 0.004),
+        "blade_height_m": blade_height,
+    }
     return dict(
         particles=particles,
         volume_m3=float(np.prod(size)),
@@ -142,7 +153,7 @@ def _scoop(rng, n, tool_name, size_range, height_range, dig_range, lift_m):
     skill = {
         "heading": heading,
         "dig_m": rng.uniform(*dig_range) + radius + 0.005,
-        "lift_m": lift_m,
+        "lift_m": lift_m * rng.uniform(0.85, 1.0),
         "turn_rad": rng.uniform(2.0, 2.3),
     }
     return dict(
@@ -189,7 +200,7 @@ def scripted_actions(instance: TaskInstance, horizon: int = HORIZON, max_transla
         actions += _segment([0, 0, down, 0, 0, 0], _steps_for(down, step * 0.5))
         stroke = skill["stroke_m"]
         n = _steps_for(stroke, step)
-        for sign in (1, -1, 1):
+        for sign in (1, -1, 1)[: skill["passes"]]:
             actions += _segment([*(sign * direction * stroke), 0, 0, 0], n)
     elif task == "cut":
         normal = np.asarray(skill["normal"])

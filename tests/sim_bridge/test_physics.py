@@ -176,3 +176,17 @@ def test_scripted_skills_do_their_tasks(DoughSim):
         b = by_task[task]
         lifted = (end[b][:, 2] > start[b][:, 2].max() + 0.02).sum()
         assert lifted > 100, f"{task}: only {lifted} particles lifted"
+
+
+def test_a_rollout_does_not_depend_on_what_ran_before(DoughSim):
+    from toolgen_sim_bridge.rollout import simulate
+
+    sim = DoughSim(CONFIG, 1)
+
+    def run(task, seed):
+        instance = sample_task(task, seed, CONFIG.n_particles)
+        return simulate(sim, instance, load_library_tool(instance.tool_name), scripted_actions(instance)[:12])[0]
+
+    first = run("cut", 1)
+    run("roll", 0)
+    assert np.array_equal(run("cut", 1), first)

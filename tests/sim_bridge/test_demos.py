@@ -1,0 +1,148 @@
+"""Demonstration datasets: schema round trip, a tiny end-to-end generation, determinism across worker
+counts (processes and Ray), resume, and the check command flagging broken demos."""
+
+import json
+import shutil
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from toolgen_common import HORIZON, TASKS
+from toolgen_sim_bridge.demos import (
+    SCHEMA_VERSION,
+    TRACKED_POINTS,
+    DatasetError,
+    Demo,
+    demo_path,
+    load_dataset,
+    load_demo,
+    save_demo,
+    split_of,
+)
+
+
+def toolgen(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "toolgen_common.cli", *args], capture_output=True, text=True,
+                          timeout=900, cwd=cwd)  # fmt: skip
+
+
+def fake_demo(**overrides) -> Demo:
+    rng = np.random.default_rng(0)
+    fields = dict(
+        task="roll", tool="pin_plain", index=3, seed=3, goal_source="hindsight", profile="cpu", versions="{}",
+        dough_initial=rng.random((TRACKED_POINTS, 3)), goal=rng.random((TRACKED_POINTS, 3)),
+        dough_steps=rng.random((HORIZON + 1, TRACKED_POINTS, 3)), tool_points=rng.random((1000, 3)),
+        tool_initial_pose=np.array([0, 0, 0.2, 0, 0, 0, 1.0]), reset_pose=np.array([0, 0, 0.1, 0, 0, 0, 1.0]),
+        actions=rng.random((HORIZON, 6)) * 0.001, tool_poses=rng.random((HORIZON + 1, 7)),
+        normalized_chamfer_decrease=1.0, min_tool_distance_m=0.0,
+    )  # fmt: skip
+    return Demo(**{**fields, **overrides})
+
+
+def test_schema_round_trip(tmp_path):
+    demo = fake_demo()
+    path = demo_path(tmp_path, "roll", 3)
+    save_demo(path, demo)
+    loaded = load_demo(path)
+    assert loaded.task == "roll" and loaded.index == 3 and loaded.goal_source == "hindsight"
+    for name in ("dough_steps", "actions", "tool_poses"):
+        assert np.allclose(getattr(loaded, name), getattr(demo, name), atol=1e-7)
+    assert not list(tmp_path.rglob("*.tmp.npz"))  # written atomically
+
+
+def test_loader_names_what_is_wrong(tmp_path):
+    path = tmp_path / "d.npz"
+    save_demo(path, fake_demo(actions=np.full((HORIZON, 6), np.nan)))
+    with pytest.raises(DatasetError, match="actions contains NaN"):
+        load_demo(path)
+    save_demo(path, fake_demo(actions=np.zeros((HORIZON - 1, 6))))
+    with pytest.raises(DatasetError, match="actions has shape"):
+        load_demo(path)
+    data = dict(np.load(path))
+    data["schema_version"] = np.asarray(SCHEMA_VERSION + 1)
+    np.savez(path, **data)
+    with pytest.raises(DatasetError, match="schema version"):
+        load_demo(path)
+    path.write_bytes(b"not a zip")
+    with pytest.raises(DatasetError, match="not a readable npz"):
+        load_demo(path)
+    with pytest.raises(DatasetError, match="no manifest.json"):
+        load_dataset(tmp_path)
+
+
+def test_split_is_ninety_ten():
+    splits = [split_of(i) for i in range(200)]
+    assert splits.count("test") == 20 and splits[9] == "test" and splits[0] == "train"
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    """Two demos per task, cpu profile, one process."""
+    out = tmp_path_factory.mktemp("demos") / "ds"
+    result = toolgen("demos", "generate", "--per-task", "2", "--out", str(out))
+    assert result.returncode == 0, result.stderr[-3000:]
+    return out, json.loads(result.stdout), result.stderr
+
+
+def test_tiny_generation_end_to_end(dataset):
+    out, report, progress = dataset
+    assert report["generated"] == 8 and report["skipped"] == 0
+    assert "[demos] 8/8 (100%)" in progress and "ETA" in progress
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["schema_version"] == SCHEMA_VERSION and len(manifest["demos"]) == 8
+    demos = load_dataset(out)
+    assert {d.task for d in demos} == set(TASKS)
+    for demo in demos:
+        assert demo.goal_source == "hindsight" and demo.normalized_chamfer_decrease == pytest.approx(1.0)
+        assert demo.min_tool_distance_m < 0.005  # the tool touched the dough
+        assert np.allclose(demo.tool_poses[0], demo.reset_pose, atol=1e-6)
+        assert np.array_equal(demo.goal, demo.dough_steps[-1]) and np.array_equal(
+            demo.dough_initial, demo.dough_steps[0]
+        )
+
+
+def test_resume_skips_finished_demos(dataset, tmp_path):
+    out = tmp_path / "ds"
+    shutil.copytree(dataset[0], out)
+    demo_path(out, "cut", 1).unlink()
+    result = toolgen("demos", "generate", "--per-task", "2", "--out", str(out))
+    assert result.returncode == 0, result.stderr[-3000:]
+    report = json.loads(result.stdout)
+    assert (report["generated"], report["skipped"]) == (1, 7)
+    assert np.array_equal(load_demo(demo_path(out, "cut", 1)).dough_steps,
+                          load_demo(demo_path(dataset[0], "cut", 1)).dough_steps)  # fmt: skip
+
+
+@pytest.mark.parametrize("engine", [["--workers", "2"], ["--workers", "2", "--ray-address", "local"]])
+def test_same_seeds_same_demos_whatever_the_worker_count(dataset, tmp_path, engine):
+    task = "roll" if "--ray-address" not in engine else "cut"
+    out = tmp_path / "ds"
+    result = toolgen("demos", "generate", "--per-task", "2", "--tasks", task, "--out", str(out), *engine)
+    assert result.returncode == 0, result.stderr[-3000:]
+    for index in (0, 1):
+        a, b = load_demo(demo_path(out, task, index)), load_demo(demo_path(dataset[0], task, index))
+        assert np.array_equal(a.dough_steps, b.dough_steps) and np.array_equal(a.actions, b.actions)
+
+
+def test_check_replays_and_flags_broken_demos(dataset, tmp_path):
+    out = tmp_path / "ds"
+    shutil.copytree(dataset[0], out)
+    lazy = load_demo(demo_path(out, "roll", 1))  # a demo whose tool never comes down to the dough
+    lifted = lazy.tool_poses.copy()
+    lifted[:, 2] = 0.3
+    save_demo(demo_path(out, "roll", 1), replace(lazy, tool_poses=lifted))
+    broken = dict(np.load(demo_path(out, "cut", 0)))
+    broken["dough_steps"][10, 5, 0] = np.nan
+    np.savez(demo_path(out, "cut", 0), **broken)
+    result = toolgen("demos", "check", str(out), "--replay", "1", "--sheet", "1")
+    assert result.returncode == 1  # something was flagged
+    report = json.loads(result.stdout)
+    assert [e["file"] for e in report["invalid"]] == ["cut/cut_0000.npz"]
+    assert "dough_steps contains NaN" in report["invalid"][0]["error"]
+    assert report["flagged"][0]["file"] == "roll/roll_0001.npz" and "no contact" in report["flagged"][0]["flags"][0]
+    for task in TASKS:  # replayed hindsight demos reach their own goal
+        assert report["per_task"][task]["replay_mean_normalized_chamfer_decrease"] > 0.999
+    assert (out / "check.json").is_file() and (out / "contact_sheet.png").stat().st_size > 20_000
