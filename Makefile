@@ -5,7 +5,7 @@ VENV := $(CURDIR)/.venv
 # Keep DDS discovery on this machine unless the caller chose otherwise.
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
-.PHONY: setup demo test test-slow lint clean
+.PHONY: setup demo test test-slow test-ray lint clean demos
 
 setup:
 	@bash scripts/setup.sh
@@ -22,6 +22,15 @@ test: lint
 
 test-slow: setup
 	$(VENV)/bin/python -m pytest -q -m slow
+
+# Ray sends DNS and cloud-metadata probes off the machine even for a private local instance.
+test-ray: setup
+	$(VENV)/bin/python -m pytest -q -m ray
+
+# The paper-size demonstration dataset (200 per task); resumable: rerun to continue. Not committed.
+DEMOS_PER_TASK ?= 200
+demos: setup
+	$(VENV)/bin/toolgen demos generate --per-task $(DEMOS_PER_TASK) --out datasets/demos --workers 2
 
 clean:
 	rm -rf ros2_ws/build ros2_ws/log .pytest_cache .ruff_cache out

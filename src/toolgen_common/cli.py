@@ -354,7 +354,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="dataset folder (rerun to resume)")
     p.add_argument("--tasks", nargs="+", choices=["roll", "cut", "small_scoop", "large_scoop"])
     p.add_argument("--workers", type=int, default=1, help="local worker processes")
-    p.add_argument("--ray-address", help="spread the work over Ray: 'local' (private, 127.0.0.1) or HOST:PORT")
+    p.add_argument(
+        "--ray-address",
+        help="spread the work over Ray: 'local' (private, 127.0.0.1; Ray still probes DNS and cloud "
+        "metadata) or HOST:PORT",
+    )
     p.add_argument("--profile", choices=["cpu", "paper"], default="cpu")
     p.add_argument("--seed", type=int, default=0, help="demo i uses seed + i")
     p.add_argument("--refine-iters", type=int, default=0, help="TrajOpt iterations toward the sampled goal (roll, cut)")

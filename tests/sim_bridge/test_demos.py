@@ -116,15 +116,26 @@ def test_resume_skips_finished_demos(dataset, tmp_path):
                           load_demo(demo_path(dataset[0], "cut", 1)).dough_steps)  # fmt: skip
 
 
-@pytest.mark.parametrize("engine", [["--workers", "2"], ["--workers", "2", "--ray-address", "local"]])
-def test_same_seeds_same_demos_whatever_the_worker_count(dataset, tmp_path, engine):
-    task = "roll" if "--ray-address" not in engine else "cut"
-    out = tmp_path / "ds"
-    result = toolgen("demos", "generate", "--per-task", "2", "--tasks", task, "--out", str(out), *engine)
-    assert result.returncode == 0, result.stderr[-3000:]
+def same_demos_as(dataset, out, task):
     for index in (0, 1):
         a, b = load_demo(demo_path(out, task, index)), load_demo(demo_path(dataset[0], task, index))
         assert np.array_equal(a.dough_steps, b.dough_steps) and np.array_equal(a.actions, b.actions)
+
+
+def test_same_seeds_same_demos_with_two_worker_processes(dataset, tmp_path):
+    out = tmp_path / "ds"
+    result = toolgen("demos", "generate", "--per-task", "2", "--tasks", "roll", "--out", str(out), "--workers", "2")
+    assert result.returncode == 0, result.stderr[-3000:]
+    same_demos_as(dataset, out, "roll")
+
+
+@pytest.mark.ray
+def test_same_seeds_same_demos_on_a_local_ray(dataset, tmp_path):
+    out = tmp_path / "ds"
+    result = toolgen("demos", "generate", "--per-task", "2", "--tasks", "cut", "--out", str(out), "--workers", "2",
+                     "--ray-address", "local")  # fmt: skip
+    assert result.returncode == 0, result.stderr[-3000:]
+    same_demos_as(dataset, out, "cut")
 
 
 def test_check_replays_and_flags_broken_demos(dataset, tmp_path):
