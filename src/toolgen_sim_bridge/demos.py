@@ -5,7 +5,7 @@ Layout of a dataset folder:
   manifest.json           schema version, profile, versions, per-demo entries (file, task, index, seed, split)
   <task>/<task>_NNNN.npz  one demo (fields below, all float32 unless noted)
 
-Demo fields (schema 1; world frame, metres, quaternions x y z w):
+Demo fields (schema 1; world frame, metres, quaternions x y z w; poses and actions float64):
   schema_version () int   task, tool, goal_source, profile () str   index, seed () int
   dough_initial (P, 3)    P^o: P tracked particles of the settled dough at the reset (P = 1000)
   goal (P, 3)             P^g: the goal cloud (hindsight: the same particles at the end of the demo)
@@ -58,6 +58,8 @@ FIELDS = {
     "normalized_chamfer_decrease": (),
     "min_tool_distance_m": (),
 }
+# Actions and poses keep float64: a replay from float32-rounded actions drifts (up to 0.2 mm in a scoop).
+FLOAT64 = {"tool_initial_pose": np.float64, "reset_pose": np.float64, "actions": np.float64, "tool_poses": np.float64}
 STRINGS = ("task", "tool", "goal_source", "profile", "versions")
 INTEGERS = ("schema_version", "index", "seed")
 
@@ -90,7 +92,7 @@ def demo_path(root: Path, task: str, index: int) -> Path:
 def save_demo(path: Path, demo: Demo) -> None:
     """Write atomically (a half-written file never has the final name, so resume can trust names)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    arrays = {name: np.asarray(getattr(demo, name), dtype=np.float32) for name in FIELDS}
+    arrays = {name: np.asarray(getattr(demo, name), dtype=FLOAT64.get(name, np.float32)) for name in FIELDS}
     arrays |= {name: np.asarray(getattr(demo, name)) for name in STRINGS}
     arrays |= {
         "schema_version": np.asarray(SCHEMA_VERSION),
@@ -374,7 +376,7 @@ def replay(demo: Demo) -> np.ndarray:
     sim, config = _worker_sim(demo.profile, None)
     instance = sample_task(demo.task, demo.seed, config.n_particles)
     tool = load_library_tool(demo.tool, resolution=config.sdf_resolution)
-    frames, _ = simulate(sim, instance, tool, demo.actions.astype(np.float64))
+    frames, _ = simulate(sim, instance, tool, demo.actions)
     tracked = np.random.default_rng(demo.seed).choice(config.n_particles, TRACKED_POINTS, replace=False)
     return frames[:, tracked]
 

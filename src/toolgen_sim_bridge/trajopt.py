@@ -41,7 +41,13 @@ class TrajOptResult:
     actions: np.ndarray  # (H, 6) best actions found
     losses: list[float] = field(default_factory=list)
     best_iteration: int = 0
-    seconds_per_iteration: float = 0.0
+    iteration_s: list[float] = field(default_factory=list)  # wall time of each iteration (the first compiles)
+
+    @property
+    def seconds_per_iteration(self) -> float:
+        """Median over iterations after the first (which includes compiling the reverse-mode kernels)."""
+        times = self.iteration_s[1:] or self.iteration_s
+        return float(np.median(times)) if times else 0.0
 
 
 _SIMS: dict = {}
@@ -88,8 +94,8 @@ def optimise_actions(
     pose = torch.from_numpy(instance.reset_pose).double()
     result = TrajOptResult(actions=np.asarray(initial_actions, dtype=np.float64))
     best = np.inf
-    started = time.perf_counter()
     for iteration in range(options.iterations):
+        started = time.perf_counter()
         optimiser.zero_grad()
         actions = u * limits
         sim.reset([scene])
@@ -111,7 +117,7 @@ def optimise_actions(
         with torch.no_grad():
             u.clamp_(-1.0, 1.0)
             u.copy_(torch.from_numpy(clip_actions((u * limits).numpy()[0], config))[None] / limits)
+        result.iteration_s.append(time.perf_counter() - started)
         if report is not None:
             report(iteration, value)
-    result.seconds_per_iteration = (time.perf_counter() - started) / max(1, options.iterations)
     return result

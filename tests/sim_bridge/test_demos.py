@@ -48,8 +48,8 @@ def test_schema_round_trip(tmp_path):
     save_demo(path, demo)
     loaded = load_demo(path)
     assert loaded.task == "roll" and loaded.index == 3 and loaded.goal_source == "hindsight"
-    for name in ("dough_steps", "actions", "tool_poses"):
-        assert np.allclose(getattr(loaded, name), getattr(demo, name), atol=1e-7)
+    assert np.allclose(loaded.dough_steps, demo.dough_steps, atol=1e-7)
+    assert np.array_equal(loaded.actions, demo.actions) and np.array_equal(loaded.tool_poses, demo.tool_poses)
     assert not list(tmp_path.rglob("*.tmp.npz"))  # written atomically
 
 
@@ -156,4 +156,6 @@ def test_check_replays_and_flags_broken_demos(dataset, tmp_path):
     assert report["flagged"][0]["file"] == "roll/roll_0001.npz" and "no contact" in report["flagged"][0]["flags"][0]
     for task in TASKS:  # replayed hindsight demos reach their own goal
         assert report["per_task"][task]["replay_mean_normalized_chamfer_decrease"] > 0.999
+    check = json.loads((out / "check.json").read_text())
+    assert all(r["max_drift_m"] == 0.0 for r in check["replays"])  # a replay is exact
     assert (out / "check.json").is_file() and (out / "contact_sheet.png").stat().st_size > 20_000

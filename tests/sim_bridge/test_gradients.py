@@ -65,3 +65,24 @@ def test_action_gradients_match_finite_differences():
         for step, dim, eps in checks:
             numeric = central_difference(loss, actions, step, dim, eps)
             assert numeric == pytest.approx(analytic[step, dim], rel=0.05), (loss.__name__, step, dim)
+
+
+def test_trajopt_oracle_lowers_its_loss_and_respects_the_limits():
+    from toolgen_sim_bridge.env import check_actions
+    from toolgen_sim_bridge.library import load_library_tool
+    from toolgen_sim_bridge.runtime import init_taichi
+    from toolgen_sim_bridge.tasks import sample_task
+    from toolgen_sim_bridge.trajopt import TrajOptConfig, optimise_actions
+
+    init_taichi("cpu")
+    config = sim_config("cpu", grid_size=32, n_particles=512, substeps_per_step=8, substep_dt_s=4e-4,
+                        max_step_translation_m=0.004, max_step_rotation_rad=0.03, sdf_resolution=32)  # fmt: skip
+    instance = sample_task("roll", 0, config.n_particles)
+    pin = load_library_tool("pin_plain", resolution=config.sdf_resolution)
+    goal = instance.particles * [1.0, 1.0, 0.6]  # squash the dough
+    start = np.tile([0.0, 0.0, -0.002, 0.0, 0.0, 0.0], (3, 1))
+    result = optimise_actions(config, instance, pin, goal, start, TrajOptConfig(iterations=6, loss_points=256))
+    assert len(result.losses) == 6 and len(result.iteration_s) == 6
+    assert min(result.losses) < result.losses[0]
+    check_actions(result.actions, config)
+    assert result.actions.shape == (3, 6) and not np.array_equal(result.actions, start)
