@@ -11,7 +11,7 @@ becomes 2.77e-4 s, one env step (39 substeps) lasts 10.8 ms of simulated time.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 PROFILES = ("cpu", "paper")
 
@@ -156,7 +156,3 @@ def sim_config(profile: str = "cpu", **overrides) -> SimConfig:
     if profile not in _PROFILES:
         raise SimConfigError(f"unknown profile {profile!r}; expected one of {PROFILES}")
     return SimConfig(profile=profile, **{**_PROFILES[profile], **overrides})
-
-
-def with_overrides(config: SimConfig, **overrides) -> SimConfig:
-    return replace(config, **overrides)

@@ -159,9 +159,6 @@ class DoughSim:
         """(B, N, 3) current particle positions [m]."""
         return self.solver.x.to_numpy()[:, self.frame]
 
-    def velocities(self) -> np.ndarray:
-        return self.solver.v.to_numpy()[:, self.frame]
-
     def tool_poses(self) -> np.ndarray:
         """(B, 7) current tool poses: position [m] + quaternion (x, y, z, w)."""
         return self._pose.copy()

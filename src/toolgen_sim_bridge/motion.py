@@ -56,12 +56,3 @@ def substep_poses(
         quaternions.append(step_q)
         p, q = step_p[:, -1], step_q[:, -1]
     return torch.cat(positions, 1), torch.cat(quaternions, 1)
-
-
-def final_pose(position: torch.Tensor, quaternion: torch.Tensor, actions: torch.Tensor):
-    """The pose after applying (B, T, 6) actions to (B, 3), (B, 4)."""
-    p, q = position, quaternion
-    for t in range(actions.shape[1]):
-        p = p + actions[:, t, :3]
-        q = quat_multiply(rotvec_to_quat(actions[:, t, 3:]), q)
-    return p, q

@@ -316,14 +316,6 @@ class MPMSolver:
             else:
                 ti.atomic_max(self.stats[b, 0], vv.norm())
 
-    @ti.kernel
-    def copy_frame(self, f_from: ti.i32, f_to: ti.i32):
-        for b, p in ti.ndrange(self.B, self.N):
-            self.x[b, f_to, p] = self.x[b, f_from, p]
-            self.v[b, f_to, p] = self.v[b, f_from, p]
-            self.C[b, f_to, p] = self.C[b, f_from, p]
-            self.F[b, f_to, p] = self.F[b, f_from, p]
-
     # ---- one substep ------------------------------------------------------------------------------
     def substep(self, f_in: int, f_out: int, slot: int) -> None:
         self.clear_grid()
