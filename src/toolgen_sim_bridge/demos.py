@@ -432,33 +432,12 @@ def check(root: str | Path, replay_per_task: int = 2, sheet_per_task: int = 3) -
             if demos else None,
         }  # fmt: skip
     (root / "check.json").write_text(json.dumps(report, indent=1) + "\n")
-    _contact_sheet(root / "contact_sheet.png", good, sheet_per_task)
+    from toolgen_sim_bridge.render import render_contact_sheet
+
+    render_contact_sheet(
+        root / "contact_sheet.png",
+        [(d.task, d.index, d.dough_initial, d.dough_steps[-1], d.goal, d.tool_points, d.tool_poses[[0, -1]])
+         for demos in good.values() for d in demos[:sheet_per_task]],
+    )  # fmt: skip
     report["files"] = [str(root / "check.json"), str(root / "contact_sheet.png")]
     return report
-
-
-def _contact_sheet(path: Path, demos_by_task: dict[str, list[Demo]], per_task: int) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from toolgen_sim_bridge.render import VIEW_ELEVATION_DEG, _panel, scene_limits, tool_cloud_world
-
-    rows = [(t, d) for t, ds in demos_by_task.items() for d in ds[:per_task]]
-    fig = plt.figure(figsize=(7.5, 2.6 * max(1, len(rows))))
-    for r, (task, demo) in enumerate(rows):
-        limits = scene_limits(demo.dough_initial, demo.goal, demo.dough_steps[-1])
-        for c, (name, dough, pose) in enumerate(
-            [
-                ("start", demo.dough_initial, demo.tool_poses[0]),
-                ("end (goal faint)", demo.dough_steps[-1], demo.tool_poses[-1]),
-            ]
-        ):
-            ax = fig.add_subplot(len(rows), 2, 2 * r + c + 1, projection="3d")
-            goal = demo.goal if c else None
-            _panel(ax, f"{task} #{demo.index} {name}", dough, goal, tool_cloud_world(demo.tool_points, pose), limits,
-                   elevation=VIEW_ELEVATION_DEG[task])  # fmt: skip
-    fig.tight_layout()
-    fig.savefig(path, dpi=70)
-    plt.close(fig)

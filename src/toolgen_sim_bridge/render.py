@@ -93,3 +93,20 @@ def render_gif(
     path.parent.mkdir(parents=True, exist_ok=True)
     images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0, optimize=True)
     return path
+
+
+def render_contact_sheet(path, rows) -> Path:
+    """One row per demo: (task, index, start dough, end dough, goal, tool points, (2, 7) start/end tool poses);
+    start on the left, end with the goal faint on the right."""
+    fig = plt.figure(figsize=(7.5, 2.6 * max(1, len(rows))))
+    for r, (task, index, start, end, goal, tool_points, poses) in enumerate(rows):
+        limits = scene_limits(start, goal, end)
+        for c, (name, dough) in enumerate([("start", start), ("end (goal faint)", end)]):
+            ax = fig.add_subplot(len(rows), 2, 2 * r + c + 1, projection="3d")
+            _panel(ax, f"{task} #{index} {name}", dough, goal if c else None, tool_cloud_world(tool_points, poses[c]),
+                   limits, elevation=VIEW_ELEVATION_DEG[task])  # fmt: skip
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=70)
+    plt.close(fig)
+    return path
