@@ -7,7 +7,7 @@ import sys
 
 def test_demo_runs_every_step_and_reports_real_results(tmp_path):
     result = subprocess.run(
-        [sys.executable, "-m", "toolgen_common.cli", "demo", "--out", str(tmp_path)],
+        [sys.executable, "-m", "toolgen_app.cli", "demo", "--out", str(tmp_path)],
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]

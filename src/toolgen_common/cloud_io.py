@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from toolgen_common.pointcloud2 import check_points
+from toolgen_common.points import check_points
 
 CLOUD_SUFFIXES = (".npy", ".ply", ".pcd")
 

@@ -11,6 +11,7 @@ Children get PR_SET_PDEATHSIG so they die with the launcher even if it is killed
 from __future__ import annotations
 
 import ctypes
+import importlib
 import os
 import signal
 import subprocess
@@ -23,6 +24,7 @@ from pathlib import Path
 import yaml
 
 from toolgen_common.ros_env import localhost_ros_env
+from toolgen_common.validation import check_range
 
 
 @dataclass(frozen=True)
@@ -40,6 +42,12 @@ class LaunchConfig:
     sigint_grace_s: float = 5.0  # wait after SIGINT before SIGTERM
     sigterm_grace_s: float = 2.0  # wait after SIGTERM before SIGKILL
     extra_env: dict[str, str] = field(default_factory=dict)
+
+    def __post_init__(self):
+        if not self.nodes:
+            raise GraphError("a graph needs at least one node")
+        check_range("sigint_grace_s", self.sigint_grace_s, 0.0, 600.0)
+        check_range("sigterm_grace_s", self.sigterm_grace_s, 0.0, 600.0)
 
 
 # Graphs known by name. Each capability that adds a node adds it here.
@@ -191,6 +199,13 @@ class Launcher:
         for name, proc in self._procs.items():
             if name not in crashed and proc.returncode not in (0, None):
                 self._say("launch", f"{name} ended with status {proc.returncode} during shutdown")
+
+
+def run_node_module(module: str, program: str, argv: list[str]) -> int:
+    """Run the `main(argv)` of node module `module` in this process, found by name (how the CLI starts a one-off
+    node such as the cloud publisher without importing node modules). `program` is its name in messages."""
+    importlib.import_module(module).main([program, *argv])
+    return 0
 
 
 def launch(graph: str) -> int:

@@ -2,17 +2,21 @@
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable
 
 import rclpy
 from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.node import Node
 
+from toolgen_common.validation import ConfigError
+
 
 def run_node(make_node: Callable[[], Node], args=None, executor: Callable[[], Executor] | None = None) -> None:
     """Initialise rclpy, build the node, spin until Ctrl-C or shutdown, then clean up.
 
     executor: a factory of the executor to spin with (default: rclpy.spin's single-threaded one).
+    A ConfigError while building the node (an invalid parameter) exits with status 2 and the message.
     """
     rclpy.init(args=args)
     node = None
@@ -26,6 +30,9 @@ def run_node(make_node: Callable[[], Node], args=None, executor: Callable[[], Ex
             spinner.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except ConfigError as exc:  # an invalid parameter: say which, without a traceback
+        print(f"invalid parameter: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
     finally:
         if node is not None:
             node.destroy_node()

@@ -17,6 +17,15 @@ from dataclasses import dataclass
 import numpy as np
 from sensor_msgs.msg import PointCloud2, PointField
 
+from toolgen_common.points import (
+    BigEndianCloudError,
+    CloudLayoutError,
+    EmptyCloudError,
+    MissingFieldError,
+    NonFiniteCloudError,
+    check_points,
+)
+
 # PointField datatype constants -> numpy dtypes (little-endian).
 _DATATYPES = {
     PointField.INT8: np.dtype("<i1"),
@@ -30,30 +39,6 @@ _DATATYPES = {
 }
 
 
-class CloudError(ValueError):
-    """Base class: a PointCloud2 or point array cannot be used."""
-
-
-class EmptyCloudError(CloudError):
-    """The cloud has no points."""
-
-
-class NonFiniteCloudError(CloudError):
-    """The cloud holds NaN or inf coordinates."""
-
-
-class MissingFieldError(CloudError):
-    """A required field (x, y, z, or a requested optional one) is absent."""
-
-
-class CloudLayoutError(CloudError):
-    """point_step, row_step, field offsets/datatypes or the data length are inconsistent."""
-
-
-class BigEndianCloudError(CloudError):
-    """is_bigendian is set; only little-endian clouds are supported."""
-
-
 @dataclass(frozen=True)
 class CloudArrays:
     """A decoded cloud.
@@ -65,25 +50,6 @@ class CloudArrays:
     frame_id: str
     rgb: np.ndarray | None = None
     labels: np.ndarray | None = None
-
-
-def check_points(points: np.ndarray, name: str = "cloud") -> np.ndarray:
-    """Validate an (N, 3) point array and return it as float32; raise a CloudError naming `name`."""
-    points = np.asarray(points)
-    if points.ndim != 2 or points.shape[1] != 3:
-        raise CloudLayoutError(f"{name}: expected an (N, 3) array of points, got shape {points.shape}")
-    if points.shape[0] == 0:
-        raise EmptyCloudError(f"{name}: the cloud has no points")
-    if not np.issubdtype(points.dtype, np.number):
-        raise CloudLayoutError(f"{name}: points must be numeric, got dtype {points.dtype}")
-    finite = np.isfinite(points).all(axis=1)
-    if not finite.all():
-        bad = int((~finite).sum())
-        raise NonFiniteCloudError(
-            f"{name}: {bad} of {points.shape[0]} points have NaN/inf coordinates "
-            f"(first at index {int(np.argmin(finite))})"
-        )
-    return points.astype(np.float32, copy=False)
 
 
 def numpy_to_cloud(

@@ -16,6 +16,9 @@ import numpy as np
 import pytorch_kinematics as pk
 import torch
 
+from toolgen_executor.config import IKConfig
+from toolgen_executor.limits import DQ_MAX, Q_MAX, Q_MIN
+
 # Modified DH (Craig): a_{i-1} [m], d_i [m], alpha_{i-1} [rad] for joints 1..7, then the flange (fixed).
 PANDA_DH = (
     (0.0, 0.333, 0.0),
@@ -28,14 +31,6 @@ PANDA_DH = (
 )
 FLANGE_D = 0.107
 HAND_TCP_OFFSET = 0.1034
-
-Q_MIN = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
-Q_MAX = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
-DQ_MAX = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
-DDQ_MAX = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
-DDDQ_MAX = np.array([7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0])
-# A comfortable, reachable configuration ("ready" pose of Franka's examples).
-Q_READY = np.array([0.0, -math.pi / 4, 0.0, -3 * math.pi / 4, 0.0, math.pi / 2, math.pi / 4])
 
 
 def panda_urdf() -> str:
@@ -69,16 +64,6 @@ class UnreachableError(ValueError):
         shown = ", ".join(f"#{i}: {p * 1000:.1f} mm / {math.degrees(r):.1f} deg" for i, p, r in failures[:5])
         more = f" (+{len(failures) - 5} more)" if len(failures) > 5 else ""
         super().__init__(f"{len(failures)} waypoint(s) unreachable, best residuals {shown}{more}")
-
-
-@dataclass(frozen=True)
-class IKConfig:
-    position_tolerance_m: float = 1e-4
-    rotation_tolerance_rad: float = 1e-3
-    num_seeds: int = 8  # the seed itself plus gaussian perturbations around it
-    seed_std_rad: float = 0.3
-    max_iterations: int = 60
-    random_seed: int = 0
 
 
 @dataclass

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from toolgen_common.poses import pose_matrix
-from toolgen_executor.kinematics import DDDQ_MAX, DDQ_MAX, DQ_MAX, Q_MAX, Q_MIN, Q_READY
+from toolgen_executor.limits import DDDQ_MAX, DDQ_MAX, DQ_MAX, Q_MAX, Q_MIN, Q_READY
 from toolgen_executor.planning import ExecutionPlan, TrajectoryPlanner
 
 

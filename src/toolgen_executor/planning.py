@@ -7,25 +7,18 @@ the grasp transform -> IK (seeded, one branch) -> Ruckig smoothing -> dense limi
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from toolgen_executor.kinematics import IKConfig, PandaKinematics
-from toolgen_executor.safety import LimitReport, LimitViolationError, WorkspaceBox, check_samples
-from toolgen_executor.smoothing import JointTrajectory, SmoothingConfig, smooth_waypoints
+from toolgen_executor.config import ExecutorConfig, SmoothingConfig
+from toolgen_executor.kinematics import PandaKinematics
+from toolgen_executor.safety import LimitReport, LimitViolationError, check_samples
+from toolgen_executor.smoothing import JointTrajectory, smooth_waypoints
 
 
 class InvalidTrajectoryError(ValueError):
     """The tool pose trajectory is empty, non-finite or not made of rigid transforms."""
-
-
-@dataclass(frozen=True)
-class ExecutorConfig:
-    smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
-    ik: IKConfig = field(default_factory=IKConfig)
-    workspace: WorkspaceBox = field(default_factory=WorkspaceBox)
-    end_link: str = "panda_link8"  # the frame the grasp transform is expressed in
 
 
 @dataclass

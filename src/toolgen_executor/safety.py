@@ -10,7 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from toolgen_executor.kinematics import DDDQ_MAX, DDQ_MAX, DQ_MAX, Q_MAX, Q_MIN
+from toolgen_executor.config import WorkspaceBox
+from toolgen_executor.limits import DDDQ_MAX, DDQ_MAX, DQ_MAX, Q_MAX, Q_MIN
 
 
 class LimitViolationError(RuntimeError):
@@ -19,14 +20,6 @@ class LimitViolationError(RuntimeError):
 
 class TrackingError(RuntimeError):
     """The measured state is too far from the commanded one."""
-
-
-@dataclass(frozen=True)
-class WorkspaceBox:
-    """Axis-aligned box [m] in the robot base frame that the tool origin must stay in."""
-
-    minimum: tuple[float, float, float] = (0.15, -0.6, 0.0)
-    maximum: tuple[float, float, float] = (0.85, 0.6, 0.8)
 
 
 @dataclass(frozen=True)
@@ -86,11 +79,3 @@ def check_samples(
 def fresh_samples(sample_times: np.ndarray, now: float) -> np.ndarray:
     """Indices of samples whose timestamp has not passed yet (stale ones are dropped, never sent late)."""
     return np.flatnonzero(np.asarray(sample_times) >= now)
-
-
-def check_tracking(commanded: np.ndarray, measured: np.ndarray, threshold: float) -> float:
-    """Return the tracking error |commanded - measured| (same units as inputs); raise TrackingError above threshold."""
-    error = float(np.linalg.norm(np.asarray(commanded) - np.asarray(measured)))
-    if error > threshold:
-        raise TrackingError(f"tracking error {error:.4f} exceeds the abort threshold {threshold:.4f}")
-    return error

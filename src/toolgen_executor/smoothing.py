@@ -16,30 +16,11 @@ from dataclasses import dataclass
 import numpy as np
 from ruckig import ControlInterface, InputParameter, Result, Ruckig, Trajectory
 
-from toolgen_executor.kinematics import DDDQ_MAX, DDQ_MAX, DQ_MAX
+from toolgen_executor.config import SmoothingConfig
 
 
 class SmoothingError(RuntimeError):
     """Ruckig could not plan a segment (invalid input or limits)."""
-
-
-@dataclass(frozen=True)
-class SmoothingConfig:
-    waypoint_period_s: float = 0.5
-    control_rate_hz: float = 100.0
-    limit_scale: float = 0.5  # fraction of Franka's velocity / acceleration / jerk limits used
-    stop_at_waypoints: bool = False
-
-    def __post_init__(self):
-        if not 0 < self.limit_scale <= 1:
-            raise ValueError(f"limit_scale must be in (0, 1], got {self.limit_scale}")
-        if self.waypoint_period_s <= 0 or self.control_rate_hz <= 0:
-            raise ValueError("waypoint_period_s and control_rate_hz must be > 0")
-
-    @property
-    def limits(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        s = self.limit_scale
-        return DQ_MAX * s, DDQ_MAX * s, DDDQ_MAX * s
 
 
 @dataclass

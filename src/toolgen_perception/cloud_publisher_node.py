@@ -17,7 +17,9 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import PointCloud2
 
+from toolgen_common.cli_support import EXIT_BAD_INPUT
 from toolgen_common.cloud_io import load_cloud
+from toolgen_common.interfaces import GOAL_CLOUD_TOPIC
 from toolgen_common.node_main import run_node
 from toolgen_common.pointcloud2 import cloud_to_numpy, numpy_to_cloud
 
@@ -51,10 +53,12 @@ class CloudPublisherNode(Node):
         )
 
 
-def parse_args(argv=None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description="Publish a cloud file or a recorded bag cloud latched on a topic.")
+def parse_args(argv: list[str], prog: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog=prog, description="Publish a cloud file or a recorded bag cloud latched on a topic."
+    )
     parser.add_argument("file", help=".npy (N,3), .ply, .pcd [m] or a rosbag2 folder")
-    parser.add_argument("--topic", default="/goal_cloud")
+    parser.add_argument("--topic", default=GOAL_CLOUD_TOPIC)
     parser.add_argument("--frame", default="dough", help="frame_id for cloud files (bags keep their own)")
     parser.add_argument("--bag-topic", help="topic to take from a bag (default: its only cloud topic)")
     return parser.parse_args(argv)
@@ -63,12 +67,13 @@ def parse_args(argv=None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> None:
     """argv: full command line including the program name (default sys.argv), ROS args allowed."""
     argv = list(sys.argv if argv is None else argv)
-    options = parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
+    plain = rclpy.utilities.remove_ros_args(argv)
+    options = parse_args(plain[1:], prog=Path(plain[0]).name)
     try:
         msg = load_message(options.file, options.frame, options.bag_topic)
     except (OSError, ValueError) as exc:  # missing or unreadable file, invalid cloud, bad bag
         print(f"cloud_publisher: {exc}", file=sys.stderr)
-        sys.exit(1)
+        sys.exit(EXIT_BAD_INPUT)
     run_node(lambda: CloudPublisherNode(msg, options.topic, options.file), argv)
 
 

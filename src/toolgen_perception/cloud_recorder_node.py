@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
@@ -17,6 +18,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import PointCloud2
 
+from toolgen_common.cli_support import EXIT_BAD_INPUT
+from toolgen_common.interfaces import DOUGH_CLOUD_TOPIC, GOAL_CLOUD_TOPIC, TOOL_CLOUD_TOPIC
 from toolgen_perception.bags import CloudBagWriter
 
 RECORD_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -35,10 +38,12 @@ class CloudRecorderNode(Node):
         self.get_logger().info(f"recorded {msg.width * msg.height} points from {topic} ({self.writer.count} total)")
 
 
-def parse_args(argv=None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description="Record PointCloud2 topics into a rosbag2 (MCAP) folder.")
+def parse_args(argv: list[str], prog: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog=prog, description="Record PointCloud2 topics into a rosbag2 (MCAP) folder.")
     parser.add_argument("--out", required=True, help="new bag folder")
-    parser.add_argument("--topics", nargs="+", default=["/dough_cloud", "/goal_cloud", "/tool_cloud"])
+    parser.add_argument(
+        "--topics", nargs="+", default=[f"/{DOUGH_CLOUD_TOPIC}", GOAL_CLOUD_TOPIC, f"/{TOOL_CLOUD_TOPIC}"]
+    )
     parser.add_argument("--count", type=int, default=0, help="stop after this many messages (0: no limit)")
     parser.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: no limit)")
     return parser.parse_args(argv)
@@ -46,12 +51,13 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> None:
     argv = list(sys.argv if argv is None else argv)
-    options = parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
+    plain = rclpy.utilities.remove_ros_args(argv)
+    options = parse_args(plain[1:], prog=Path(plain[0]).name)
     try:
         writer = CloudBagWriter(options.out)
     except (OSError, ValueError) as exc:
         print(f"cloud_recorder: {exc}", file=sys.stderr)
-        sys.exit(1)
+        sys.exit(EXIT_BAD_INPUT)
     rclpy.init(args=argv)
     node = CloudRecorderNode(writer, options.topics)
     deadline = time.monotonic() + options.duration if options.duration > 0 else float("inf")

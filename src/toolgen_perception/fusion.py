@@ -16,30 +16,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import open3d as o3d
 
-from toolgen_common.pointcloud2 import check_points
+from toolgen_common.points import check_points
+from toolgen_perception.config import FusionConfig
 from toolgen_perception.rig import Rig
 
 
 class PerceptionError(ValueError):
     """The clouds cannot be fused into a dough cloud (nothing in the workspace, no dough found, ...)."""
-
-
-@dataclass(frozen=True)
-class FusionConfig:
-    voxel_m: float = 0.002  # output grid (the paper's 2 mm)
-    icp_voxels_m: tuple[float, ...] = (0.01, 0.003)  # coarse to fine ICP resolutions
-    icp_max_distance_factor: float = 2.5  # correspondence distance = factor x ICP voxel
-    icp_iterations: int = 30
-    icp_method: str = "generalized"  # GICP (plane-to-plane); or "point_to_plane"
-    icp_table_voxel_m: float = 0.03  # the table plane is thinned to this spacing for ICP
-    plane_distance_m: float = 0.003  # RANSAC inlier distance for the table plane
-    above_table_m: float = 0.004  # points closer to the table than this are table
-    cluster_eps_m: float = 0.008  # DBSCAN neighbourhood of the object clustering
-    cluster_min_points: int = 10
-    dough_search_radius_m: float = 0.12  # the dough is the biggest cluster this close to rig.dough_position
-    fill_axis: str = "z"  # cross-sections along z are filled from the table up (the dough lies on it)
-    sample_points: int = 0  # > 0: also return a fixed-size random sample of the dough for the planner
-    seed: int = 0
 
 
 @dataclass
@@ -105,7 +88,7 @@ def refine_alignment(clouds: list[np.ndarray], config: FusionConfig) -> list[np.
                     o3d.pipelines.registration.TransformationEstimationForGeneralizedICP(),
                     o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=config.icp_iterations),
                 )  # fmt: skip
-            else:
+            else:  # "point_to_plane"
                 result = o3d.pipelines.registration.registration_icp(
                     source, target, voxel * config.icp_max_distance_factor, T,
                     o3d.pipelines.registration.TransformationEstimationPointToPlane(),

@@ -25,8 +25,10 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import PointCloud2
 
+from toolgen_common.interfaces import DOUGH_CLOUD_TOPIC, DOUGH_POSE_TOPIC, PERCEPTION_STATUS_TOPIC, TOOL_CLOUD_TOPIC
 from toolgen_common.node_main import run_node
-from toolgen_common.pointcloud2 import CloudError, cloud_to_numpy, numpy_to_cloud
+from toolgen_common.pointcloud2 import cloud_to_numpy, numpy_to_cloud
+from toolgen_common.points import CloudError
 from toolgen_common.ros_conversions import matrix_to_pose
 from toolgen_perception.fusion import PerceptionError, PerceptionPipeline
 from toolgen_perception.rig import RigError, load_rig
@@ -41,10 +43,10 @@ class PerceptionNode(Node):
         self.camera_timeout = float(self.declare_parameter("camera_timeout_s", 2.0).value)
         self.sync_window = float(self.declare_parameter("sync_window_s", 0.2).value)
         period = float(self.declare_parameter("fuse_period_s", 0.5).value)
-        self._dough_pub = self.create_publisher(PointCloud2, "dough_cloud", 2)
-        self._tool_pub = self.create_publisher(PointCloud2, "tool_cloud", 2)
-        self._pose_pub = self.create_publisher(PoseStamped, "dough_pose", 2)
-        self._status_pub = self.create_publisher(DiagnosticStatus, "perception_status", 10)
+        self._dough_pub = self.create_publisher(PointCloud2, DOUGH_CLOUD_TOPIC, 2)
+        self._tool_pub = self.create_publisher(PointCloud2, TOOL_CLOUD_TOPIC, 2)
+        self._pose_pub = self.create_publisher(PoseStamped, DOUGH_POSE_TOPIC, 2)
+        self._status_pub = self.create_publisher(DiagnosticStatus, PERCEPTION_STATUS_TOPIC, 10)
         self.pipeline = None
         self._latest = {}  # camera name -> (receive time [s], message)
         self._fused_stamps = None

@@ -10,7 +10,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from toolgen_common.cloud_io import load_cloud, save_cloud
-from toolgen_perception.fusion import FusionConfig, PerceptionPipeline, PerceptionResult
+from toolgen_perception.config import FusionConfig
+from toolgen_perception.fusion import PerceptionPipeline, PerceptionResult
 from toolgen_perception.rig import load_rig
 from toolgen_perception.synthetic import make_scene
 

@@ -87,3 +87,16 @@ def make_problem(
     generated = gen_tool @ poses[:, :3, :3].transpose(0, 2, 1) + poses[:, None, :3, 3]
     generated += rng.normal(scale=noise_m, size=generated.shape)
     return AlignmentProblem(tool, dough, generated.astype(np.float32), poses)
+
+
+def synthetic_roll_problem(seed: int = 0, n: int = 2000) -> dict[str, np.ndarray]:
+    """Dough block (10 x 10 x 4 cm) on the table, its rolled-flat goal (16 x 12 x 1.5 cm) and a
+    rolling-pin surface cloud (radius 2 cm, length 24 cm, axis along y). Dough frame: origin at the dough
+    centre on the table, z up [m]; the tool cloud is in its own frame (origin at the pin centre)."""
+    rng = np.random.default_rng(seed)
+    dough = rng.uniform([-0.05, -0.05, 0.0], [0.05, 0.05, 0.04], size=(n, 3))
+    goal = rng.uniform([-0.08, -0.06, 0.0], [0.08, 0.06, 0.015], size=(n, 3))
+    angle = rng.uniform(0, 2 * np.pi, 1000)
+    along = rng.uniform(-0.12, 0.12, 1000)
+    tool = np.stack([0.02 * np.cos(angle), along, 0.02 * np.sin(angle)], axis=1)
+    return {"observation": dough, "goal": goal, "tool": tool}

@@ -14,7 +14,8 @@ import time
 import torch
 
 from toolgen_planner.alignment_problems import TOOL_SHAPES, make_problem
-from toolgen_planner.pose_optimisation import PoseOptConfig, align_tool
+from toolgen_planner.config import PoseOptConfig
+from toolgen_planner.pose_optimisation import align_tool
 
 
 def run_benchmark(problems: int = 3, fast_repeats: int = 3, log=sys.stderr) -> dict:

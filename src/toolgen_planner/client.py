@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from toolgen_common.interfaces import PLAN_SERVICE
 from toolgen_common.pointcloud2 import numpy_to_cloud
 
 
@@ -90,15 +91,13 @@ def call_plan_service(request, timeout_s: float = 60.0, wait_for_server_s: float
     import rclpy
     from toolgen_interfaces.srv import PlanToolTrajectory
 
-    from toolgen_planner.node import SERVICE_NAME
-
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node("plan_client", context=context)
     try:
-        client = node.create_client(PlanToolTrajectory, SERVICE_NAME)
+        client = node.create_client(PlanToolTrajectory, PLAN_SERVICE)
         if not client.wait_for_service(timeout_sec=wait_for_server_s):
-            raise ServiceUnavailableError(f"no server on {SERVICE_NAME} after {wait_for_server_s:.0f} s")
+            raise ServiceUnavailableError(f"no server on {PLAN_SERVICE} after {wait_for_server_s:.0f} s")
         future = client.call_async(request)
         executor = rclpy.executors.SingleThreadedExecutor(context=context)
         executor.add_node(node)
@@ -106,7 +105,7 @@ def call_plan_service(request, timeout_s: float = 60.0, wait_for_server_s: float
         while not future.done() and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.1)
         if not future.done():
-            raise TimeoutError(f"{SERVICE_NAME} did not answer within {timeout_s:.0f} s")
+            raise TimeoutError(f"{PLAN_SERVICE} did not answer within {timeout_s:.0f} s")
         return future.result()
     finally:
         node.destroy_node()

@@ -22,18 +22,18 @@ from toolgen_interfaces.msg import StageTiming
 from toolgen_interfaces.srv import PlanToolTrajectory
 
 from toolgen_common import TASKS
+from toolgen_common.interfaces import PLAN_SERVICE
 from toolgen_common.node_main import run_node
-from toolgen_common.pointcloud2 import (
+from toolgen_common.pointcloud2 import cloud_to_numpy
+from toolgen_common.points import (
     BigEndianCloudError,
     CloudError,
     CloudLayoutError,
     EmptyCloudError,
     MissingFieldError,
     NonFiniteCloudError,
-    cloud_to_numpy,
 )
 
-SERVICE_NAME = "/plan_tool_trajectory"
 Response = PlanToolTrajectory.Response
 
 _CLOUD_ERROR_CODES = {
@@ -115,8 +115,8 @@ def parse_plan_request(request: PlanToolTrajectory.Request) -> PlanInputs:
 class PlannerNode(Node):
     def __init__(self):
         super().__init__("planner")
-        self._service = self.create_service(PlanToolTrajectory, SERVICE_NAME, self._handle)
-        self.get_logger().info(f"serving {SERVICE_NAME} (no ToolGen weights loaded: answers MODEL_NOT_LOADED)")
+        self._service = self.create_service(PlanToolTrajectory, PLAN_SERVICE, self._handle)
+        self.get_logger().info(f"serving {PLAN_SERVICE} (no ToolGen weights loaded: answers MODEL_NOT_LOADED)")
 
     def _handle(self, request, response):
         start = time.perf_counter()

@@ -35,11 +35,10 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from toolgen_common import HORIZON
-from toolgen_common.pointcloud2 import check_points
-from toolgen_planner import geometry as geo
+from toolgen_common import geometry as geo
+from toolgen_common.points import check_points
+from toolgen_planner.config import PoseOptConfig
 
-METHODS = ("paper", "fast")
 DTYPE = torch.float32  # all optimisation tensors; independent of torch's global default dtype
 
 
@@ -49,47 +48,6 @@ class TrajectoryShapeError(ValueError):
 
 class OptimisationFailedError(RuntimeError):
     """The optimisation produced non-finite poses or costs."""
-
-
-@dataclass(frozen=True)
-class PoseOptConfig:
-    """All hyperparameters; defaults are the paper's (lambda_c, lambda_r, step sizes) and the release's
-    (20 starts, 1000 reset iterations, start translations within +-0.1 m of the generated centroid)."""
-
-    method: str = "fast"
-    horizon: int = HORIZON
-    num_reset_inits: int = 20
-    lambda_collision: float = 0.1
-    lambda_regularisation: float = 0.1
-    seed: int = 0
-    max_dough_points: int = 1000  # the collision term uses a random subset of the dough this large
-    init_translation_range_m: float = 0.1
-    # paper-faithful optimiser
-    paper_reset_iters: int = 1000
-    paper_reset_lr: float = 1e-2
-    paper_delta_iters: int = 200  # the paper gives no count; the release used 100 at lr 1e-2
-    paper_delta_lr: float = 1e-3
-    # fast optimiser
-    fast_min_inits: int = 64  # starts are cheap here; use at least this many
-    fast_points: int = 200  # subsample size for the coarse stages
-    fast_icp_iters: int = 20  # IRLS-ICP iterations of all starts on `fast_points`-point clouds
-    fast_keep: int = 3  # best starts kept for the refinement
-    fast_refine_points: int = 300
-    fast_refine_iters: int = 40
-    fast_refine_lr: float = 2e-3
-    fast_final_iters: int = 30  # full-resolution polish of the best start
-    fast_final_lr: float = 5e-4
-    fast_gn_iters: int = 10
-    fast_gn_damping: float = 1e-6
-    fast_gn_tolerance: float = 1e-4  # stop when a step improves J_delta by less than this fraction
-
-    def __post_init__(self):
-        if self.method not in METHODS:
-            raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
-        if self.horizon < 1 or self.num_reset_inits < 1:
-            raise ValueError("horizon and num_reset_inits must be >= 1")
-        if not (self.lambda_collision >= 0 and self.lambda_regularisation >= 0):
-            raise ValueError("lambda_collision and lambda_regularisation must be >= 0")
 
 
 @dataclass

@@ -15,6 +15,7 @@ import open3d as o3d
 from scipy.spatial.transform import Rotation
 
 from toolgen_common.poses import look_at_camera
+from toolgen_common.validation import ConfigError, check_range
 from toolgen_sim_bridge.tools import TriMesh
 
 TABLE, DOUGH, TOOL = 0, 1, 2
@@ -33,6 +34,21 @@ class CameraRigConfig:
     calibration_error: tuple[float, float] = (0.0, 0.0)  # (m, deg) applied to cameras 1 and 2's nominal poses
     table_half_size_m: float = 0.4
     max_range_m: float = 1.5
+
+    def __post_init__(self):
+        check_range("width", self.width, 8, 4096, integer=True)
+        check_range("height", self.height, 8, 4096, integer=True)
+        check_range("focal_px", self.focal_px, 0.0, 1e5, low_inclusive=False)
+        check_range("distance_m", self.distance_m, 0.0, 10.0, low_inclusive=False)
+        check_range("elevation_deg", self.elevation_deg, 0.0, 90.0)
+        if len(self.azimuths_deg) != 3:
+            raise ConfigError(f"azimuths_deg must name 3 cameras, got {self.azimuths_deg!r}")
+        check_range("depth_noise_m", self.depth_noise_m, 0.0, 0.1)
+        check_range("dropout", self.dropout, 0.0, 1.0, high_inclusive=False)
+        check_range("calibration_error m", self.calibration_error[0], 0.0, 1.0)
+        check_range("calibration_error deg", self.calibration_error[1], 0.0, 180.0)
+        check_range("table_half_size_m", self.table_half_size_m, 0.0, 10.0, low_inclusive=False)
+        check_range("max_range_m", self.max_range_m, 0.0, 100.0, low_inclusive=False)
 
 
 @dataclass(frozen=True)

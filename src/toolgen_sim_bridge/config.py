@@ -13,6 +13,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from toolgen_common.validation import check_range
+
 PROFILES = ("cpu", "paper")
 
 
@@ -156,3 +158,21 @@ def sim_config(profile: str = "cpu", **overrides) -> SimConfig:
     if profile not in _PROFILES:
         raise SimConfigError(f"unknown profile {profile!r}; expected one of {PROFILES}")
     return SimConfig(profile=profile, **{**_PROFILES[profile], **overrides})
+
+
+@dataclass(frozen=True)
+class TrajOptConfig:
+    iterations: int = 200
+    learning_rate: float = 0.02  # Adam, on actions in units of the per-step limits (the release's value)
+    loss_points: int = 500  # dough and goal points in the Chamfer term (the release: 500)
+    contact_weight: float = 1e-3
+    softness_per_m: float = 1300.0
+    seed: int = 0
+
+    def __post_init__(self):
+        check_range("iterations", self.iterations, 0, 100000, integer=True)
+        check_range("learning_rate", self.learning_rate, 0.0, 10.0, low_inclusive=False)
+        check_range("loss_points", self.loss_points, 1, 1000000, integer=True)
+        check_range("contact_weight", self.contact_weight, 0.0)
+        check_range("softness_per_m", self.softness_per_m, 0.0)
+        check_range("seed", self.seed, 0, integer=True)

@@ -15,17 +15,17 @@ from pathlib import Path
 import numpy as np
 
 from toolgen_common import HORIZON
+from toolgen_common.progress import Progress
 
 
 def run_oracle(task: str, seeds, iterations: int, n_particles: int = 0, out: str | None = None) -> dict:
-    from toolgen_sim_bridge.config import sim_config
-    from toolgen_sim_bridge.demos import Progress
+    from toolgen_sim_bridge.config import TrajOptConfig, sim_config
     from toolgen_sim_bridge.env import DoughSim
     from toolgen_sim_bridge.library import load_library_tool
     from toolgen_sim_bridge.rollout import chamfer_scores, simulate
     from toolgen_sim_bridge.runtime import init_taichi
     from toolgen_sim_bridge.tasks import sample_task, scripted_actions
-    from toolgen_sim_bridge.trajopt import TrajOptConfig, optimise_actions
+    from toolgen_sim_bridge.trajopt import optimise_actions
 
     init_taichi("cpu")
     config = sim_config("cpu", **({"n_particles": n_particles} if n_particles else {}))

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from toolgen_common import HORIZON
-from toolgen_planner.geometry import normalized_chamfer_decrease, task_chamfer
+from toolgen_common.geometry import normalized_chamfer_decrease, task_chamfer
 from toolgen_sim_bridge.config import SimConfig
 from toolgen_sim_bridge.env import DoughSim, Scene
 from toolgen_sim_bridge.library import load_library_tool

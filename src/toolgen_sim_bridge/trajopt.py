@@ -17,23 +17,13 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import torch
 
-from toolgen_planner.geometry import chamfer, nearest_sq_dist, quat_to_matrix
-from toolgen_sim_bridge.config import SimConfig
+from toolgen_common.geometry import chamfer, nearest_sq_dist, quat_to_matrix
+from toolgen_sim_bridge.config import SimConfig, TrajOptConfig
 from toolgen_sim_bridge.env import DoughSim, Scene, clip_actions
 from toolgen_sim_bridge.motion import substep_poses
 from toolgen_sim_bridge.rollout import SETTLE_STEPS
 from toolgen_sim_bridge.tasks import TaskInstance
 from toolgen_sim_bridge.tools import Tool
-
-
-@dataclass(frozen=True)
-class TrajOptConfig:
-    iterations: int = 200
-    learning_rate: float = 0.02  # Adam, on actions in units of the per-step limits (the release's value)
-    loss_points: int = 500  # dough and goal points in the Chamfer term (the release: 500)
-    contact_weight: float = 1e-3
-    softness_per_m: float = 1300.0
-    seed: int = 0
 
 
 @dataclass
@@ -73,12 +63,13 @@ def optimise_actions(
     tool: Tool,
     goal: np.ndarray,
     initial_actions: np.ndarray,
-    options: TrajOptConfig = TrajOptConfig(),
+    options: TrajOptConfig | None = None,
     report=None,
 ) -> TrajOptResult:
     """Optimise (H, 6) actions from `initial_actions` so the dough reaches `goal` (M, 3) [m].
 
-    `report(iteration, loss)` is called after every iteration (progress)."""
+    `report(iteration, loss)` is called after every iteration (progress). options: default TrajOptConfig()."""
+    options = options or TrajOptConfig()
     horizon = len(initial_actions)
     soft = replace(config, contact_softness_per_m=options.softness_per_m)
     sim = _differentiable_sim(soft, horizon)

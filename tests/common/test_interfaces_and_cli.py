@@ -57,7 +57,7 @@ def test_plan_cli_reports_missing_file(tmp_path):
         [
             sys.executable,
             "-m",
-            "toolgen_common.cli",
+            "toolgen_app.cli",
             "plan",
             "--observation",
             str(tmp_path / "o.npy"),
@@ -70,3 +70,47 @@ def test_plan_cli_reports_missing_file(tmp_path):
         text=True,
     )
     assert result.returncode == 2 and "o.npy does not exist" in result.stderr
+
+
+def test_flags_take_their_defaults_and_choices_from_the_configs():
+    from toolgen_app.cli import build_parser
+    from toolgen_common import TASKS
+    from toolgen_executor.config import SmoothingConfig
+    from toolgen_planner.config import PoseOptConfig
+
+    parser = build_parser()
+    align = parser.parse_args(["align", "--tool", "t", "--observation", "o", "--generated", "g", "--out", "p"])
+    assert (align.inits, align.horizon, align.method) == (PoseOptConfig().num_reset_inits, 50, PoseOptConfig().method)
+    execute = parser.parse_args(["execute", "--poses", "p.json", "--dry-run"])
+    smoothing = SmoothingConfig()
+    assert (execute.period, execute.rate, execute.limit_scale) == (
+        smoothing.waypoint_period_s,
+        smoothing.control_rate_hz,
+        smoothing.limit_scale,
+    )
+    for task in TASKS:
+        assert parser.parse_args(["sim", "rollout", "--task", task, "--scripted"]).task == task
+
+
+def test_exit_codes_tell_bad_input_from_runtime_failures():
+    from toolgen_common.cli_support import EXIT_BAD_INPUT, EXIT_FAILURE, exit_code_for
+    from toolgen_common.points import EmptyCloudError
+    from toolgen_executor.safety import LimitViolationError
+    from toolgen_sim_bridge.env import SimulationDivergedError
+
+    assert exit_code_for(EmptyCloudError("tool: the cloud has no points")) == EXIT_BAD_INPUT
+    assert exit_code_for(FileNotFoundError("x.npy")) == EXIT_BAD_INPUT
+    assert exit_code_for(SimulationDivergedError(3, 0, "12 particles are NaN or inf")) == EXIT_FAILURE
+    assert exit_code_for(LimitViolationError("jerk")) == EXIT_FAILURE
+    assert exit_code_for(TimeoutError("no answer")) == EXIT_FAILURE
+
+
+def test_one_off_node_commands_show_the_nodes_own_options():
+    result = subprocess.run([str(ROOT / ".venv/bin/toolgen"), "clouds", "publish", "--help"], capture_output=True,
+                            text=True)  # fmt: skip
+    assert (
+        result.returncode == 0 and "usage: toolgen clouds publish" in result.stdout and "--bag-topic" in result.stdout
+    )
+    missing = subprocess.run([str(ROOT / ".venv/bin/toolgen"), "clouds", "publish", "/no/such.npy"],
+                             capture_output=True, text=True)  # fmt: skip
+    assert missing.returncode == 2 and "does not exist" in missing.stderr

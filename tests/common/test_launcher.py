@@ -17,7 +17,7 @@ from toolgen_common.ros_env import lease_free_domain, localhost_ros_env
 def start_launch(graph, tmp_path):
     log = open(tmp_path / "launch.log", "wb")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "toolgen_common.cli", "launch", str(graph)], stdout=log, stderr=subprocess.STDOUT
+        [sys.executable, "-m", "toolgen_app.cli", "launch", str(graph)], stdout=log, stderr=subprocess.STDOUT
     )
     return proc, tmp_path / "launch.log"
 
@@ -118,7 +118,7 @@ def test_unknown_graph_is_a_clear_error(tmp_path):
     with pytest.raises(GraphError, match="unique"):
         load_graph(str(tmp_path / "g.yaml"))
     result = subprocess.run(
-        [sys.executable, "-m", "toolgen_common.cli", "launch", "nope"], capture_output=True, text=True, timeout=30
+        [sys.executable, "-m", "toolgen_app.cli", "launch", "nope"], capture_output=True, text=True, timeout=30
     )
     assert result.returncode == 2 and "built-in graphs" in result.stderr
 

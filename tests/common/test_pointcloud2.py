@@ -4,15 +4,14 @@ import numpy as np
 import pytest
 from sensor_msgs.msg import PointField
 
-from toolgen_common.pointcloud2 import (
+from toolgen_common.pointcloud2 import cloud_to_numpy, numpy_to_cloud
+from toolgen_common.points import (
     BigEndianCloudError,
     CloudLayoutError,
     EmptyCloudError,
     MissingFieldError,
     NonFiniteCloudError,
     check_points,
-    cloud_to_numpy,
-    numpy_to_cloud,
 )
 
 

@@ -11,9 +11,7 @@ from toolgen_executor.planning import TrajectoryPlanner
 
 
 def run_cli(*args):
-    return subprocess.run(
-        [sys.executable, "-m", "toolgen_common.cli", *args], capture_output=True, text=True, timeout=300
-    )
+    return subprocess.run([sys.executable, "-m", "toolgen_app.cli", *args], capture_output=True, text=True, timeout=300)
 
 
 def test_dry_run_plans_checks_and_plots(tmp_path):

@@ -2,26 +2,12 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from toolgen_executor.kinematics import (
-    DDDQ_MAX,
-    DDQ_MAX,
-    DQ_MAX,
-    Q_MAX,
-    Q_MIN,
-    Q_READY,
-    PandaKinematics,
-    UnreachableError,
-)  # fmt: skip
+from toolgen_executor.config import SmoothingConfig, WorkspaceBox
+from toolgen_executor.kinematics import PandaKinematics, UnreachableError
+from toolgen_executor.limits import DDDQ_MAX, DDQ_MAX, DQ_MAX, Q_MAX, Q_MIN, Q_READY
 from toolgen_executor.planning import InvalidTrajectoryError, TrajectoryPlanner, tool_to_flange_targets
-from toolgen_executor.safety import (
-    LimitViolationError,
-    TrackingError,
-    WorkspaceBox,
-    check_samples,
-    check_tracking,
-    fresh_samples,
-)  # fmt: skip
-from toolgen_executor.smoothing import SmoothingConfig, smooth_waypoints, stop_trajectory
+from toolgen_executor.safety import LimitViolationError, check_samples, fresh_samples
+from toolgen_executor.smoothing import smooth_waypoints, stop_trajectory
 
 
 @pytest.fixture(scope="module")
@@ -126,9 +112,6 @@ def test_safety_checks_report_the_first_violation():
     outside[1] = [0.5, 0.0, 1.2]
     assert "workspace" in check_samples(q, zeros, zeros, zeros, outside, box).first_violation
     np.testing.assert_array_equal(fresh_samples([0.0, 0.01, 0.02, 0.03], now=0.015), [2, 3])
-    assert check_tracking([0, 0, 0], [0.001, 0, 0], 0.01) == pytest.approx(0.001)
-    with pytest.raises(TrackingError, match="exceeds"):
-        check_tracking([0, 0, 0], [0.05, 0, 0], 0.01)
 
 
 def test_tool_to_flange_and_planner_errors():

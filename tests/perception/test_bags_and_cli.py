@@ -20,7 +20,7 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability
 
 def run_cli(*args, timeout=120):
     return subprocess.run(
-        [sys.executable, "-m", "toolgen_common.cli", *args], capture_output=True, text=True, timeout=timeout
+        [sys.executable, "-m", "toolgen_app.cli", *args], capture_output=True, text=True, timeout=timeout
     )
 
 
@@ -44,7 +44,7 @@ def test_bag_round_trip_and_errors(tmp_path):
 def test_record_then_publish_from_the_bag(tmp_path):
     goal = np.random.default_rng(1).uniform(-0.05, 0.05, (2000, 3)).astype(np.float32)
     np.save(tmp_path / "goal.npy", goal)
-    publisher = NodeProcess("toolgen_common.cli", "clouds", "publish", str(tmp_path / "goal.npy"),
+    publisher = NodeProcess("toolgen_app.cli", "clouds", "publish", str(tmp_path / "goal.npy"),
                             "--topic", "/goal_cloud", log_path=tmp_path / "pub.log")  # fmt: skip
     try:
         publisher.wait_for_output("published 2000 points")
@@ -56,7 +56,7 @@ def test_record_then_publish_from_the_bag(tmp_path):
     finally:
         publisher.stop()
 
-    replay = NodeProcess("toolgen_common.cli", "clouds", "publish", str(tmp_path / "bag"), "--topic", "/replayed",
+    replay = NodeProcess("toolgen_app.cli", "clouds", "publish", str(tmp_path / "bag"), "--topic", "/replayed",
                          log_path=tmp_path / "replay.log")  # fmt: skip
     context = rclpy.Context()
     try:

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from toolgen_common.pointcloud2 import EmptyCloudError, NonFiniteCloudError
+from toolgen_common.points import EmptyCloudError, NonFiniteCloudError
 from toolgen_perception.fusion import (
     FusionConfig,
     PerceptionError,

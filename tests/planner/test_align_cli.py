@@ -11,9 +11,7 @@ from toolgen_planner.alignment_problems import make_problem
 
 
 def run_cli(*args):
-    return subprocess.run(
-        [sys.executable, "-m", "toolgen_common.cli", *args], capture_output=True, text=True, timeout=300
-    )
+    return subprocess.run([sys.executable, "-m", "toolgen_app.cli", *args], capture_output=True, text=True, timeout=300)
 
 
 def test_align_writes_poses_json(tmp_path):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from toolgen_interfaces.srv import PlanToolTrajectory
 
-from toolgen_common.demo import synthetic_roll_problem
+from toolgen_planner.alignment_problems import synthetic_roll_problem
 from toolgen_planner.client import PlanRequestSpec, build_request
 from toolgen_planner.node import PlanRequestError, parse_plan_request
 

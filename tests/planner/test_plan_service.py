@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from node_process import NodeProcess
-from toolgen_common.demo import synthetic_roll_problem
+from toolgen_planner.alignment_problems import synthetic_roll_problem
 from toolgen_planner.client import PlanRequestSpec, build_request, call_plan_service, response_summary
 
 
@@ -59,7 +59,7 @@ def test_plan_cli_against_the_running_planner(planner, tmp_path):
     for name, points in problem.items():
         np.save(tmp_path / f"{name}.npy", points)
     result = subprocess.run(
-        [sys.executable, "-m", "toolgen_common.cli", "plan", "--observation", str(tmp_path / "observation.npy"),
+        [sys.executable, "-m", "toolgen_app.cli", "plan", "--observation", str(tmp_path / "observation.npy"),
          "--goal", str(tmp_path / "goal.npy"), "--tool", str(tmp_path / "tool.npy"), "--task", "roll",
          "--out", str(tmp_path / "r.json")],  # fmt: skip
         capture_output=True, text=True, timeout=120, env=dict(os.environ),

@@ -2,11 +2,11 @@ import numpy as np
 import pytest
 import torch
 
-from toolgen_common.pointcloud2 import CloudLayoutError, EmptyCloudError, NonFiniteCloudError
-from toolgen_planner import geometry as geo
+from toolgen_common import geometry as geo
+from toolgen_common.points import CloudLayoutError, EmptyCloudError, NonFiniteCloudError
 from toolgen_planner.alignment_problems import make_problem
+from toolgen_planner.config import PoseOptConfig
 from toolgen_planner.pose_optimisation import (
-    PoseOptConfig,
     TrajectoryShapeError,
     align_tool,
     compose_deltas,

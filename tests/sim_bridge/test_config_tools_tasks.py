@@ -8,7 +8,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from toolgen_common import HORIZON, TASKS
-from toolgen_planner.geometry import normalized_chamfer_decrease
+from toolgen_common.geometry import normalized_chamfer_decrease
 from toolgen_sim_bridge.config import MaterialConfig, SimConfigError, sim_config
 from toolgen_sim_bridge.env import ActionLimitError, check_actions, clip_actions
 from toolgen_sim_bridge.library import LIBRARY, load_library_tool, novel_tools, training_tool, write_library

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from toolgen_common import HORIZON, TASKS
-from toolgen_sim_bridge.demos import (
+from toolgen_common.dataset import (
     SCHEMA_VERSION,
     TRACKED_POINTS,
     DatasetError,
@@ -25,7 +25,7 @@ from toolgen_sim_bridge.demos import (
 
 
 def toolgen(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "toolgen_common.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "toolgen_app.cli", *args], capture_output=True, text=True,
                           timeout=900, cwd=cwd)  # fmt: skip
 
 

@@ -68,11 +68,12 @@ def test_action_gradients_match_finite_differences():
 
 
 def test_trajopt_oracle_lowers_its_loss_and_respects_the_limits():
+    from toolgen_sim_bridge.config import TrajOptConfig
     from toolgen_sim_bridge.env import check_actions
     from toolgen_sim_bridge.library import load_library_tool
     from toolgen_sim_bridge.runtime import init_taichi
     from toolgen_sim_bridge.tasks import sample_task
-    from toolgen_sim_bridge.trajopt import TrajOptConfig, optimise_actions
+    from toolgen_sim_bridge.trajopt import optimise_actions
 
     init_taichi("cpu")
     config = sim_config("cpu", grid_size=32, n_particles=512, substeps_per_step=8, substep_dt_s=4e-4,

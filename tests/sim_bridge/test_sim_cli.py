@@ -13,7 +13,7 @@ from toolgen_sim_bridge.tools import lathe, save_mesh
 
 
 def toolgen(*args, timeout=600):
-    return subprocess.run([sys.executable, "-m", "toolgen_common.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "toolgen_app.cli", *args], capture_output=True, text=True,
                           timeout=timeout)  # fmt: skip
 
 
@@ -55,7 +55,7 @@ def test_user_mesh_and_actions_file(tmp_path):
     ],
 )
 def test_rollout_errors_are_named(args, message, tmp_path):
-    result = subprocess.run([sys.executable, "-m", "toolgen_common.cli", "sim", "rollout", *args], capture_output=True,
+    result = subprocess.run([sys.executable, "-m", "toolgen_app.cli", "sim", "rollout", *args], capture_output=True,
                             text=True, cwd=tmp_path)  # fmt: skip
     assert result.returncode == 2
     assert message in result.stderr

@@ -26,19 +26,7 @@ import numpy as np
 
 from toolgen_common.cloud_io import save_cloud
 from toolgen_common.ros_env import localhost_ros_env
-
-
-def synthetic_roll_problem(seed: int = 0, n: int = 2000) -> dict[str, np.ndarray]:
-    """Dough block (10 x 10 x 4 cm) on the table, its rolled-flat goal (16 x 12 x 1.5 cm) and a
-    rolling-pin surface cloud (radius 2 cm, length 24 cm, axis along y). Dough frame: origin at the dough
-    centre on the table, z up [m]; the tool cloud is in its own frame (origin at the pin centre)."""
-    rng = np.random.default_rng(seed)
-    dough = rng.uniform([-0.05, -0.05, 0.0], [0.05, 0.05, 0.04], size=(n, 3))
-    goal = rng.uniform([-0.08, -0.06, 0.0], [0.08, 0.06, 0.015], size=(n, 3))
-    angle = rng.uniform(0, 2 * np.pi, 1000)
-    along = rng.uniform(-0.12, 0.12, 1000)
-    tool = np.stack([0.02 * np.cos(angle), along, 0.02 * np.sin(angle)], axis=1)
-    return {"observation": dough, "goal": goal, "tool": tool}
+from toolgen_planner.alignment_problems import synthetic_roll_problem
 
 
 def align_known_problem(out: Path) -> dict:
@@ -64,7 +52,7 @@ def align_known_problem(out: Path) -> dict:
 
 def plan_tool_sweep(out: Path) -> dict:
     """Offline executor run on a reachable tool sweep near the ready pose; writes executor.png."""
-    from toolgen_executor.kinematics import Q_READY
+    from toolgen_executor.limits import Q_READY
     from toolgen_executor.offline import demo_tool_path, plot_plan, summary
     from toolgen_executor.planning import TrajectoryPlanner
 
@@ -117,7 +105,7 @@ def run_demo(out_dir: str = "out/demo") -> int:
     os.environ.update(env)
     print(f"[demo] ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']} discovery={env['ROS_AUTOMATIC_DISCOVERY_RANGE']}")
     print("[demo] step 1: `toolgen launch planner` (planner node in its own process)")
-    launcher = subprocess.Popen([sys.executable, "-m", "toolgen_common.cli", "launch", "planner"], env=env)
+    launcher = subprocess.Popen([sys.executable, "-m", "toolgen_app.cli", "launch", "planner"], env=env)
     results = {}
     try:
         spec = PlanRequestSpec(task="roll", **problem)

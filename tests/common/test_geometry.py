@@ -3,7 +3,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from toolgen_planner import geometry as g
+from toolgen_common import geometry as g
 
 
 @pytest.fixture(autouse=True)

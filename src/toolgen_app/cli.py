@@ -1,0 +1,77 @@
+"""The `toolgen` command line, assembled from the roles' `cli.py` modules (each imports its machinery only when
+its subcommand runs).
+
+toolgen launch GRAPH                 start a node graph (built-in name or YAML file)
+toolgen plan | align                 the planner (toolgen_planner/cli.py)
+toolgen perceive | clouds ...        perception (toolgen_perception/cli.py)
+toolgen execute --dry-run            the executor (toolgen_executor/cli.py)
+toolgen sim ... | demos ...          the simulator and demonstrations (toolgen_sim_bridge/cli.py)
+toolgen bench TARGET                 benchmarks that print JSON (each role adds its targets)
+toolgen demo                         the main job (`make demo`)
+
+Exit codes: 0 success, 1 a runtime failure (a diverged simulation, a timeout, an infeasible plan),
+2 bad input (a missing file, a malformed cloud, an unknown name, an out-of-range option),
+3 a service answered with an error code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from toolgen_common.cli_support import report_failure
+from toolgen_common.launcher import run_node_module
+from toolgen_executor import cli as executor_cli
+from toolgen_perception import cli as perception_cli
+from toolgen_planner import cli as planner_cli
+from toolgen_sim_bridge import cli as sim_bridge_cli
+
+ROLE_CLIS = (planner_cli, perception_cli, executor_cli, sim_bridge_cli)
+
+
+def _cmd_launch(args) -> int:
+    from toolgen_common.launcher import launch
+
+    return launch(args.graph)
+
+
+def _cmd_demo(args) -> int:
+    from toolgen_app.demo import run_demo
+
+    return run_demo(out_dir=args.out)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="toolgen", description="ToolGen on ROS 2: tool-use trajectories for dough.")
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    p = commands.add_parser("launch", help="start a node graph as separate processes (Ctrl-C stops all)")
+    p.add_argument("graph", help="built-in graph name (e.g. 'planner') or a YAML graph file")
+    p.set_defaults(func=_cmd_launch)
+
+    bench = commands.add_parser("bench", help="benchmarks that print JSON")
+    bench_targets = bench.add_subparsers(dest="target", required=True)
+    for role in ROLE_CLIS:
+        role.register(commands, bench_targets)
+
+    p = commands.add_parser("demo", help="run the most complete pipeline that exists (what `make demo` runs)")
+    p.add_argument("--out", default="out/demo", help="folder for the demo's files")
+    p.set_defaults(func=_cmd_demo)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    for role in ROLE_CLIS:
+        for words, module in getattr(role, "NODE_COMMANDS", {}).items():
+            if tuple(argv[: len(words)]) == words:  # a one-off node parses its own options
+                return run_node_module(module, f"toolgen {' '.join(words)}", argv[len(words) :])
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (OSError, ValueError, TimeoutError, RuntimeError) as exc:
+        return report_failure(args.command, exc)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

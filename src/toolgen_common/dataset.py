@@ -1,0 +1,176 @@
+"""The demonstration dataset's on-disk schema (version 1) and its validating loader: numpy only.
+
+The simulator writes it (toolgen_sim_bridge.demo_generation); the models read it.
+
+Layout of a dataset folder:
+  manifest.json           schema version, profile, versions, per-demo entries (file, task, index, seed, split)
+  <task>/<task>_NNNN.npz  one demo (fields below, all float32 unless noted)
+
+Demo fields (schema 1; world frame, metres, quaternions x y z w; poses and actions float64):
+  schema_version () int   task, tool, goal_source, profile () str   index, seed () int
+  dough_initial (P, 3)    P^o: P tracked particles of the settled dough at the reset (P = 1000)
+  goal (P, 3)             P^g: the goal cloud (hindsight: the same particles at the end of the demo)
+  dough_steps (H+1, P, 3) the tracked particles after every step (for baselines that need states)
+  tool_points (M, 3)      the canonical tool cloud, tool frame (M = 1000)
+  tool_initial_pose (7,)  where the tool rests before acting (the planner's "current tool pose")
+  reset_pose (7,)         T_0, the pose the tool is put at before step 1
+  actions (H, 6)          T_1..T_H as per-step deltas: world translation [m] + rotation vector [rad]
+  tool_poses (H+1, 7)     the absolute tool poses X_0..X_H (X_0 = T_0)
+  normalized_chamfer_decrease ()  of the demo toward its goal (1 for hindsight goals, by construction)
+  min_tool_distance_m ()  closest approach of the tool surface to the dough over the demo (contact check)
+  versions () str         JSON: toolgen, taichi, numpy, schema
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from toolgen_common import HORIZON, TASKS
+
+SCHEMA_VERSION = 1
+TRACKED_POINTS = 1000
+TEST_SHARE = 0.1
+
+
+class DatasetError(ValueError):
+    """A dataset folder or demo file is missing, of another schema version, or malformed."""
+
+
+FIELDS = {
+    "dough_initial": (TRACKED_POINTS, 3),
+    "goal": (TRACKED_POINTS, 3),
+    "dough_steps": (HORIZON + 1, TRACKED_POINTS, 3),
+    "tool_points": (None, 3),
+    "tool_initial_pose": (7,),
+    "reset_pose": (7,),
+    "actions": (HORIZON, 6),
+    "tool_poses": (HORIZON + 1, 7),
+    "normalized_chamfer_decrease": (),
+    "min_tool_distance_m": (),
+}
+# Actions and poses keep float64: a replay from float32-rounded actions drifts (up to 0.2 mm in a scoop).
+FLOAT64 = {"tool_initial_pose": np.float64, "reset_pose": np.float64, "actions": np.float64, "tool_poses": np.float64}
+STRINGS = ("task", "tool", "goal_source", "profile", "versions")
+INTEGERS = ("schema_version", "index", "seed")
+
+
+@dataclass(frozen=True)
+class Demo:
+    task: str
+    tool: str
+    index: int
+    seed: int
+    goal_source: str
+    profile: str
+    versions: str
+    dough_initial: np.ndarray
+    goal: np.ndarray
+    dough_steps: np.ndarray
+    tool_points: np.ndarray
+    tool_initial_pose: np.ndarray
+    reset_pose: np.ndarray
+    actions: np.ndarray
+    tool_poses: np.ndarray
+    normalized_chamfer_decrease: float
+    min_tool_distance_m: float
+
+
+def demo_path(root: Path, task: str, index: int) -> Path:
+    return Path(root) / task / f"{task}_{index:04d}.npz"
+
+
+def save_demo(path: Path, demo: Demo) -> None:
+    """Write atomically (a half-written file never has the final name, so resume can trust names)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arrays = {name: np.asarray(getattr(demo, name), dtype=FLOAT64.get(name, np.float32)) for name in FIELDS}
+    arrays |= {name: np.asarray(getattr(demo, name)) for name in STRINGS}
+    arrays |= {
+        "schema_version": np.asarray(SCHEMA_VERSION),
+        "index": np.asarray(demo.index),
+        "seed": np.asarray(demo.seed),
+    }
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez_compressed(tmp, **arrays)
+    os.replace(tmp, path)
+
+
+def load_demo(path: str | Path) -> Demo:
+    """Load and validate one demo file; raises DatasetError naming the problem."""
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(f"{path}: no such demo file")
+    try:
+        data = dict(np.load(path, allow_pickle=False))
+    except (OSError, ValueError, zlib.error) as exc:
+        raise DatasetError(f"{path}: not a readable npz ({exc})") from exc
+    version = int(data.get("schema_version", -1))
+    if version != SCHEMA_VERSION:
+        raise DatasetError(f"{path}: schema version {version}, this code reads version {SCHEMA_VERSION}")
+    for name in (*FIELDS, *STRINGS, *INTEGERS):
+        if name not in data:
+            raise DatasetError(f"{path}: field {name!r} is missing")
+    for name, shape in FIELDS.items():
+        value = data[name]
+        if value.ndim != len(shape) or any(s is not None and s != v for s, v in zip(shape, value.shape, strict=True)):
+            raise DatasetError(f"{path}: {name} has shape {value.shape}, expected {shape}")
+        if not np.isfinite(value).all():
+            raise DatasetError(f"{path}: {name} contains NaN or inf")
+    task = str(data["task"])
+    if task not in TASKS:
+        raise DatasetError(f"{path}: unknown task {task!r}")
+    fields = {name: data[name] for name in FIELDS}
+    fields["normalized_chamfer_decrease"] = float(fields["normalized_chamfer_decrease"])
+    fields["min_tool_distance_m"] = float(fields["min_tool_distance_m"])
+    return Demo(
+        task=task, tool=str(data["tool"]), index=int(data["index"]), seed=int(data["seed"]),
+        goal_source=str(data["goal_source"]), profile=str(data["profile"]), versions=str(data["versions"]), **fields,
+    )  # fmt: skip
+
+
+def split_of(index: int) -> str:
+    """Deterministic 90/10 split by demo index within a task: every tenth demo is a test demo."""
+    return "test" if index % round(1 / TEST_SHARE) == round(1 / TEST_SHARE) - 1 else "train"
+
+
+def load_manifest(root: str | Path) -> dict:
+    path = Path(root) / "manifest.json"
+    if not path.is_file():
+        raise DatasetError(f"{root}: no manifest.json (not a dataset folder, or generation never finished)")
+    manifest = json.loads(path.read_text())
+    if manifest.get("schema_version") != SCHEMA_VERSION:
+        raise DatasetError(f"{path}: schema version {manifest.get('schema_version')}, expected {SCHEMA_VERSION}")
+    return manifest
+
+
+def load_dataset(root: str | Path, split: str | None = None, task: str | None = None) -> list[Demo]:
+    """Every demo of the manifest (optionally one split / task), validated."""
+    manifest = load_manifest(root)
+    entries = [
+        e for e in manifest["demos"] if (split is None or e["split"] == split) and (task is None or e["task"] == task)
+    ]
+    return [load_demo(Path(root) / e["file"]) for e in entries]
+
+
+def write_manifest(root: str | Path, demos: list[tuple[str, int, int]], **metadata) -> Path:
+    """manifest.json listing every demo (task, index, seed) with its file and split; `metadata` is stored too."""
+    manifest = {
+        "schema_version": SCHEMA_VERSION,
+        "horizon": HORIZON,
+        "tracked_points": TRACKED_POINTS,
+        **metadata,
+        "split": f"index % 10 == 9 is test ({int(TEST_SHARE * 100)} %)",
+        "demos": [
+            {"file": str(demo_path(Path("."), task, index)), "task": task, "index": index, "seed": seed,
+             "split": split_of(index)}
+            for task, index, seed in demos
+        ],
+    }  # fmt: skip
+    path = Path(root) / "manifest.json"
+    path.write_text(json.dumps(manifest, indent=1) + "\n")
+    return path

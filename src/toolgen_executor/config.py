@@ -1,0 +1,98 @@
+"""The executor's configuration: one validated `ExecutorConfig` (with its smoothing, IK and workspace parts).
+
+The node builds it from its ROS parameters; the CLI takes its flag defaults from it. numpy only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from toolgen_common import HORIZON, WAYPOINT_PERIOD_S
+from toolgen_common.validation import ConfigError, check_choice, check_range
+from toolgen_executor.limits import DDDQ_MAX, DDQ_MAX, DQ_MAX
+
+# joint_state: JointState commands at the control rate (what a position-controlled arm and the sim bridge take);
+# joint_trajectory: one JointTrajectory for a JointTrajectoryController;
+# cartesian: PoseStamped flange goals every waypoint period, for a Cartesian impedance controller.
+OUTPUT_MODES = ("joint_state", "joint_trajectory", "cartesian")
+END_LINKS = ("panda_link8", "panda_hand_tcp")
+
+
+@dataclass(frozen=True)
+class SmoothingConfig:
+    waypoint_period_s: float = WAYPOINT_PERIOD_S
+    control_rate_hz: float = 100.0
+    limit_scale: float = 0.5  # fraction of Franka's velocity / acceleration / jerk limits used
+    stop_at_waypoints: bool = False
+
+    def __post_init__(self):
+        check_range("limit_scale", self.limit_scale, 0.0, 1.0, low_inclusive=False)
+        check_range("waypoint_period_s", self.waypoint_period_s, 0.0, low_inclusive=False)
+        check_range("control_rate_hz", self.control_rate_hz, 0.0, 10000.0, low_inclusive=False)
+
+    @property
+    def limits(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        s = self.limit_scale
+        return DQ_MAX * s, DDQ_MAX * s, DDDQ_MAX * s
+
+
+@dataclass(frozen=True)
+class IKConfig:
+    position_tolerance_m: float = 1e-4
+    rotation_tolerance_rad: float = 1e-3
+    num_seeds: int = 8  # the seed itself plus gaussian perturbations around it
+    seed_std_rad: float = 0.3
+    max_iterations: int = 60
+    random_seed: int = 0
+
+    def __post_init__(self):
+        check_range("position_tolerance_m", self.position_tolerance_m, 0.0, 0.1, low_inclusive=False)
+        check_range("rotation_tolerance_rad", self.rotation_tolerance_rad, 0.0, 1.0, low_inclusive=False)
+        check_range("num_seeds", self.num_seeds, 1, 1024, integer=True)
+        check_range("seed_std_rad", self.seed_std_rad, 0.0, 3.2)
+        check_range("max_iterations", self.max_iterations, 1, 10000, integer=True)
+        check_range("random_seed", self.random_seed, 0, integer=True)
+
+
+@dataclass(frozen=True)
+class WorkspaceBox:
+    """Axis-aligned box [m] in the robot base frame that the tool origin must stay in."""
+
+    minimum: tuple[float, float, float] = (0.15, -0.6, 0.0)
+    maximum: tuple[float, float, float] = (0.85, 0.6, 0.8)
+
+    def __post_init__(self):
+        for name in ("minimum", "maximum"):
+            value = getattr(self, name)
+            if len(value) != 3:
+                raise ConfigError(f"workspace {name} must have 3 coordinates, got {value!r}")
+            for axis, v in zip("xyz", value, strict=True):
+                check_range(f"workspace {name} {axis}", v, -5.0, 5.0)
+        if not all(lo < hi for lo, hi in zip(self.minimum, self.maximum, strict=True)):
+            raise ConfigError(f"workspace minimum {self.minimum} must be below maximum {self.maximum} on every axis")
+
+
+@dataclass(frozen=True)
+class ExecutorConfig:
+    smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
+    ik: IKConfig = field(default_factory=IKConfig)
+    workspace: WorkspaceBox = field(default_factory=WorkspaceBox)
+    end_link: str = "panda_link8"  # the frame the grasp transform is expressed in
+    output_mode: str = "joint_state"
+    num_waypoints: int = HORIZON + 1  # poses per goal (T_0..T_H); 0 accepts any number >= 1
+    tracking_abort_m: float = 0.03  # the tool further than this from its commanded path aborts the goal
+    tracking_window_s: float = 0.3  # how far back a measurement may match the commanded path (its latency)
+    joint_state_timeout_s: float = 2.0  # joint_states older than this: the robot is gone
+    base_frame: str = "panda_link0"
+
+    def __post_init__(self):
+        check_choice("end_link", self.end_link, END_LINKS)
+        check_choice("output_mode", self.output_mode, OUTPUT_MODES)
+        check_range("num_waypoints", self.num_waypoints, 0, 100000, integer=True)
+        check_range("tracking_abort_m", self.tracking_abort_m, 0.0, 10.0, low_inclusive=False)
+        check_range("tracking_window_s", self.tracking_window_s, 0.0, 10.0)
+        check_range("joint_state_timeout_s", self.joint_state_timeout_s, 0.0, 60.0, low_inclusive=False)
+        if not self.base_frame:
+            raise ConfigError("base_frame must not be empty")

@@ -1,0 +1,112 @@
+"""The planner's subcommands: `toolgen plan`, `toolgen align`, `toolgen bench pose-opt`."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+from toolgen_common.cli_support import (
+    EXIT_BAD_INPUT,
+    EXIT_ERROR_ANSWER,
+    EXIT_OK,
+    add_bench_output,
+    config_default,
+    print_report,
+)
+from toolgen_planner.config import METHODS, PoseOptConfig
+
+
+def _cmd_plan(args) -> int:
+    from toolgen_common.cloud_io import load_cloud
+    from toolgen_planner.client import PlanRequestSpec, build_request, call_plan_service, response_summary
+
+    spec = PlanRequestSpec(
+        observation=load_cloud(args.observation),
+        goal=load_cloud(args.goal),
+        tool=load_cloud(args.tool),
+        frame_id=args.frame,
+        tool_frame_id=args.tool_frame,
+        task=args.task,
+        num_reset_inits=args.inits,
+        seed=args.seed,
+    )
+    if not os.environ.get("ROS_DOMAIN_ID"):
+        print("toolgen plan: set ROS_DOMAIN_ID to the domain `toolgen launch` printed", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    summary = response_summary(call_plan_service(build_request(spec), timeout_s=args.timeout))
+    text = json.dumps(summary, indent=2)
+    if args.out:
+        with open(args.out, "w") as f:
+            f.write(text + "\n")
+    print(text)
+    return EXIT_OK if summary["success"] else EXIT_ERROR_ANSWER
+
+
+def _cmd_align(args) -> int:
+    import numpy as np
+
+    from toolgen_common.cloud_io import load_cloud
+    from toolgen_planner.pose_optimisation import align_tool
+
+    generated = np.load(args.generated, allow_pickle=False)
+    config = PoseOptConfig(method=args.method, num_reset_inits=args.inits, seed=args.seed, horizon=args.horizon)
+    result = align_tool(load_cloud(args.tool), load_cloud(args.observation), generated, config)
+    report = {
+        "method": result.method,
+        "frame": "dough; poses map tool-frame points into the dough frame",
+        "reset_pose": result.reset_pose.tolist(),
+        "delta_poses": result.delta_poses.tolist(),
+        "tool_poses": result.tool_poses.tolist(),
+        "deltas_dp_m_euler_xyz_rad": result.deltas.tolist(),
+        "costs": {"reset": result.reset_cost, "delta": result.delta_cost},
+        "timings_s": result.timings,
+    }
+    with open(args.out, "w") as f:
+        json.dump(report, f, indent=1)
+    print(json.dumps({"out": args.out, "costs": report["costs"], "timings_s": result.timings}))
+    return EXIT_OK
+
+
+def _cmd_bench_pose_opt(args) -> int:
+    from toolgen_planner.bench_pose_opt import run_benchmark
+
+    print_report(run_benchmark(problems=args.problems, fast_repeats=args.repeats), args.json)
+    return EXIT_OK
+
+
+def register(commands, bench) -> None:
+    p = commands.add_parser("plan", help="call /plan_tool_trajectory with cloud files and print the response as JSON")
+    p.add_argument("--observation", required=True, help="dough cloud P^o (.npy/.ply/.pcd) [m], dough frame")
+    p.add_argument("--goal", required=True, help="goal cloud P^g [m], dough frame")
+    p.add_argument("--tool", required=True, help="tool cloud [m], tool frame")
+    p.add_argument("--frame", default="dough", help="frame_id of observation and goal")
+    p.add_argument("--tool-frame", default="tool", help="frame_id of the tool cloud")
+    p.add_argument("--task", default="", help="roll | cut | small_scoop | large_scoop (default: infer)")
+    p.add_argument("--inits", type=int, default=0, help="reset initialisations (0 = planner default)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for the answer")
+    p.add_argument("--out", help="also write the JSON here")
+    p.set_defaults(func=_cmd_plan)
+
+    p = commands.add_parser("align", help="align a real tool to a generated tool trajectory (pose optimisation)")
+    p.add_argument("--tool", required=True, help="real tool cloud (.npy/.ply/.pcd) [m], tool frame")
+    p.add_argument("--observation", required=True, help="dough cloud P^o [m], dough frame")
+    p.add_argument(
+        "--generated", required=True, help=".npy of shape (H+1, M, 3): generated tool clouds [m], dough frame"
+    )
+    p.add_argument("--out", required=True, help="poses.json: T_0, T_1..T_H (4x4), X_0..X_H, costs, timings")
+    p.add_argument("--method", choices=METHODS, default=config_default(PoseOptConfig, "method"))
+    p.add_argument("--inits", type=int, default=config_default(PoseOptConfig, "num_reset_inits"),
+                   help="random reset initialisations")  # fmt: skip
+    p.add_argument("--seed", type=int, default=config_default(PoseOptConfig, "seed"))
+    p.add_argument("--horizon", type=int, default=config_default(PoseOptConfig, "horizon"),
+                   help="H (the generated file must hold H+1 clouds)")  # fmt: skip
+    p.set_defaults(func=_cmd_align)
+
+    p = bench.add_parser("pose-opt", help="paper-faithful vs fast pose optimiser on synthetic problems")
+    add_bench_output(p)
+    p.add_argument("--problems", type=int, default=3, help="number of synthetic problems")
+    p.add_argument("--repeats", type=int, default=3, help="timed runs of the fast optimiser per problem")
+    p.set_defaults(func=_cmd_bench_pose_opt)

@@ -1,0 +1,159 @@
+"""The simulator's subcommands: `toolgen sim rollout|tools`, `toolgen demos generate|check|oracle`,
+`toolgen bench sim`."""
+
+from __future__ import annotations
+
+import json
+
+from toolgen_common import TASKS
+from toolgen_common.cli_support import EXIT_FAILURE, EXIT_OK, add_bench_output, add_task_argument, print_report
+from toolgen_sim_bridge.config import PROFILES
+
+ARCHS = ("cpu", "cuda")
+
+
+def _cmd_sim_rollout(args) -> int:
+    from toolgen_sim_bridge.config import sim_config
+    from toolgen_sim_bridge.rollout import load_actions, load_tool, run_rollout
+    from toolgen_sim_bridge.runtime import init_taichi
+
+    if (args.actions is None) == (not args.scripted):
+        raise ValueError("give exactly one of --actions FILE and --scripted")
+    tool_name = args.tool if args.tool or args.tool_mesh else None
+    if tool_name is None and args.tool_mesh is None:
+        from toolgen_sim_bridge.library import training_tool
+
+        tool_name = training_tool(args.task).name
+    config = sim_config(args.profile)
+    tool = load_tool(tool_name, args.tool_mesh, friction=args.friction, resolution=config.sdf_resolution)
+    actions = load_actions(args.actions) if args.actions else None
+    init_taichi(args.arch)
+    result = run_rollout(config, args.task, tool, actions, seed=args.seed, random_initial_pose=args.random_initial_pose)
+    summary = result.summary()
+    if args.render or args.png:
+        from toolgen_sim_bridge.render import VIEW_ELEVATION_DEG, render_gif, render_summary, tool_cloud_world
+
+        clouds = [tool_cloud_world(tool.points, p) for p in result.tool_poses]
+        title = f"{result.task} / {result.tool}  NCD {result.normalized_chamfer_decrease:.2f}"
+        elevation = VIEW_ELEVATION_DEG[result.task]
+        if args.png:
+            summary["png"] = str(
+                render_summary(
+                    args.png, result.frames[0], result.goal, result.frames[-1], clouds[0], clouds[-1], title, elevation
+                )
+            )
+        if args.render:
+            every = max(1, len(result.frames) // 25)
+            summary["gif"] = str(
+                render_gif(
+                    args.render, result.frames[::every], clouds[::every], result.goal, title, elevation=elevation
+                )
+            )
+    if args.save:
+        import numpy as np
+
+        np.savez_compressed(args.save, frames=result.frames, tool_poses=result.tool_poses, goal=result.goal,
+                            tool_points=tool.points)  # fmt: skip
+        summary["saved"] = args.save
+    print(json.dumps(summary, indent=2))
+    return EXIT_OK
+
+
+def _cmd_sim_tools(args) -> int:
+    from toolgen_sim_bridge.library import write_library
+
+    manifest = write_library(args.out, suffix=args.format)
+    print(json.dumps({"manifest": str(manifest)}))
+    return EXIT_OK
+
+
+def _cmd_demos_generate(args) -> int:
+    from toolgen_sim_bridge.demo_generation import generate
+
+    report = generate(args.out, args.per_task, args.tasks or TASKS, workers=args.workers, ray_address=args.ray_address,
+                      profile=args.profile, base_seed=args.seed, refine_iters=args.refine_iters)  # fmt: skip
+    print(json.dumps(report, indent=2))
+    return EXIT_OK
+
+
+def _cmd_demos_check(args) -> int:
+    from toolgen_sim_bridge.demo_check import check
+
+    report = check(args.dir, replay_per_task=args.replay, sheet_per_task=args.sheet)
+    print(json.dumps({k: report[k] for k in ("demos", "invalid", "flagged", "per_task", "files")}, indent=2))
+    return EXIT_FAILURE if report["invalid"] or report["flagged"] else EXIT_OK
+
+
+def _cmd_demos_oracle(args) -> int:
+    from toolgen_sim_bridge.oracle import run_oracle
+
+    report = run_oracle(args.task, args.seeds, args.iterations, n_particles=args.particles, out=args.out)
+    print(json.dumps(report, indent=2))
+    return EXIT_OK
+
+
+def _cmd_bench_sim(args) -> int:
+    from toolgen_sim_bridge.bench import run
+
+    print_report(run(), args.json)
+    return EXIT_OK
+
+
+def register(commands, bench) -> None:
+    sim = commands.add_parser("sim", help="the dough simulator")
+    sim_commands = sim.add_subparsers(dest="sim_command", required=True)
+    p = sim_commands.add_parser("rollout", help="simulate one task episode, print a JSON summary (normalized "
+                                "Chamfer decrease)")  # fmt: skip
+    add_task_argument(p)
+    p.add_argument("--tool", help="library tool name (default: the task's training tool)")
+    p.add_argument("--tool-mesh", help="your own tool mesh (.obj/.ply/.stl, metres, origin at the working point)")
+    p.add_argument("--friction", type=float, default=0.0, help="tool friction for --tool-mesh")
+    p.add_argument("--actions", help="(50, 6) actions [dx dy dz m, rx ry rz rad] per step (.npy, .txt, .csv)")
+    p.add_argument("--scripted", action="store_true", help="use the task's scripted skill")
+    p.add_argument("--seed", type=int, default=0, help="task configuration seed")
+    p.add_argument("--random-initial-pose", action="store_true", help="rotate the tool's initial pose randomly")
+    p.add_argument("--profile", choices=PROFILES, default=PROFILES[0])
+    p.add_argument("--arch", choices=ARCHS, default=ARCHS[0])
+    p.add_argument("--render", metavar="GIF", help="animated GIF of the rollout")
+    p.add_argument("--png", help="PNG with the start, the goal and the end")
+    p.add_argument("--save", metavar="NPZ", help="save frames, tool poses, goal and tool points")
+    p.set_defaults(func=_cmd_sim_rollout)
+    p = sim_commands.add_parser("tools", help="write the tool library as meshes plus manifest.json")
+    p.add_argument("--out", required=True)
+    p.add_argument("--format", choices=[".obj", ".ply", ".stl"], default=".obj")
+    p.set_defaults(func=_cmd_sim_tools)
+
+    demos = commands.add_parser("demos", help="demonstration datasets")
+    demos_commands = demos.add_subparsers(dest="demos_command", required=True)
+    p = demos_commands.add_parser("generate", help="generate (or resume) a demonstration dataset")
+    p.add_argument("--per-task", type=int, required=True, help="demos per task")
+    p.add_argument("--out", required=True, help="dataset folder (rerun to resume)")
+    p.add_argument("--tasks", nargs="+", choices=TASKS, help="default: all four")
+    p.add_argument("--workers", type=int, default=1, help="local worker processes")
+    p.add_argument(
+        "--ray-address",
+        help="spread the work over Ray: 'local' (private, 127.0.0.1; Ray still probes DNS and cloud "
+        "metadata) or HOST:PORT",
+    )
+    p.add_argument("--profile", choices=PROFILES, default=PROFILES[0])
+    p.add_argument("--seed", type=int, default=0, help="demo i uses seed + i")
+    p.add_argument("--refine-iters", type=int, default=0, help="TrajOpt iterations toward the sampled goal (roll, cut)")
+    p.set_defaults(func=_cmd_demos_generate)
+    p = demos_commands.add_parser("check", help="validate, replay a sample, flag degenerate demos, write check.json "
+                                  "+ PNG")  # fmt: skip
+    p.add_argument("dir")
+    p.add_argument("--replay", type=int, default=2, help="demos replayed per task")
+    p.add_argument("--sheet", type=int, default=3, help="demos per task on the contact sheet")
+    p.set_defaults(func=_cmd_demos_check)
+    p = demos_commands.add_parser("oracle", help="TrajOpt oracle toward sampled goals: seconds per iteration and "
+                                  "the metric")  # fmt: skip
+    add_task_argument(p)
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--iterations", type=int, default=20)
+    p.add_argument("--particles", type=int, default=0, help="override the cpu profile's particle count")
+    p.add_argument("--out", help="write the JSON report here too")
+    p.set_defaults(func=_cmd_demos_oracle)
+
+    p = bench.add_parser("sim", help="simulator throughput (particle-substeps/s), compile and episode times")
+    add_bench_output(p)
+    p.set_defaults(func=_cmd_bench_sim)

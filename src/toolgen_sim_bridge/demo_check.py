@@ -1,0 +1,93 @@
+"""Quality control of a demonstration dataset: validate every file, replay a sample, flag degenerate demos,
+write check.json and a contact sheet."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from toolgen_common import TASKS
+from toolgen_common.dataset import TRACKED_POINTS, DatasetError, Demo, load_demo, load_manifest
+from toolgen_common.progress import Progress
+from toolgen_sim_bridge.demo_generation import min_tool_distance, worker_sim
+
+NO_CONTACT_M = 0.005  # a demo whose tool never came this close to the dough did nothing
+TABLE_EDGE_M = 0.13  # tracked particles beyond this distance from the workspace centre left the table area
+
+
+def replay(demo: Demo) -> np.ndarray:
+    """Simulate the demo's actions again from its initial configuration: tracked particles (H+1, P, 3)."""
+    from toolgen_sim_bridge.library import load_library_tool
+    from toolgen_sim_bridge.rollout import simulate
+    from toolgen_sim_bridge.tasks import sample_task
+
+    sim, config = worker_sim(demo.profile, None)
+    instance = sample_task(demo.task, demo.seed, config.n_particles)
+    tool = load_library_tool(demo.tool, resolution=config.sdf_resolution)
+    frames, _ = simulate(sim, instance, tool, demo.actions)
+    tracked = np.random.default_rng(demo.seed).choice(config.n_particles, TRACKED_POINTS, replace=False)
+    return frames[:, tracked]
+
+
+def flags_of(demo: Demo) -> list[str]:
+    """Degenerate demos, judged from the stored trajectory itself (not from its stored summary numbers)."""
+    from toolgen_sim_bridge.library import load_library_tool
+
+    flags = []
+    closest = min_tool_distance(load_library_tool(demo.tool), demo.tool_poses, demo.dough_steps)
+    if closest > NO_CONTACT_M:
+        flags.append(f"no contact: the tool stayed {closest * 1e3:.1f} mm from the dough")
+    outside = (np.abs(demo.dough_steps[-1][:, :2]) > TABLE_EDGE_M).any(1).mean()
+    if outside > 0.01:
+        flags.append(f"dough left the table: {outside:.0%} of tracked particles beyond {TABLE_EDGE_M} m")
+    return flags
+
+
+def check(root: str | Path, replay_per_task: int = 2, sheet_per_task: int = 3) -> dict:
+    """Validate every demo, replay a sample, flag degenerate demos; writes check.json and contact_sheet.png."""
+    from toolgen_sim_bridge.rollout import chamfer_scores
+
+    root = Path(root)
+    manifest = load_manifest(root)
+    report: dict = {"demos": len(manifest["demos"]), "invalid": [], "flagged": [], "replays": [], "per_task": {}}
+    good: dict[str, list[Demo]] = {t: [] for t in TASKS}
+    for entry in manifest["demos"]:
+        try:
+            demo = load_demo(root / entry["file"])
+        except DatasetError as exc:
+            report["invalid"].append({"file": entry["file"], "error": str(exc)})
+            continue
+        flags = flags_of(demo)
+        if flags:
+            report["flagged"].append({"file": entry["file"], "flags": flags})
+        else:
+            good[demo.task].append(demo)
+    bar = Progress(sum(min(replay_per_task, len(v)) for v in good.values()), "replay")
+    for task, demos in good.items():
+        scores = []
+        for demo in demos[:replay_per_task]:
+            frames = replay(demo)
+            ncd = chamfer_scores(frames[0], frames[-1], demo.goal)[0]
+            drift = float(np.abs(frames[-1] - demo.dough_steps[-1]).max())
+            scores.append(ncd)
+            report["replays"].append({"task": task, "index": demo.index, "normalized_chamfer_decrease": ncd,
+                                      "max_drift_m": drift})  # fmt: skip
+            bar.advance(f"{task} {demo.index}: {ncd:.3f}")
+        report["per_task"][task] = {
+            "valid_unflagged": len(demos),
+            "replay_mean_normalized_chamfer_decrease": float(np.mean(scores)) if scores else None,
+            "stored_mean_normalized_chamfer_decrease": float(np.mean([d.normalized_chamfer_decrease for d in demos]))
+            if demos else None,
+        }  # fmt: skip
+    (root / "check.json").write_text(json.dumps(report, indent=1) + "\n")
+    from toolgen_sim_bridge.render import render_contact_sheet
+
+    render_contact_sheet(
+        root / "contact_sheet.png",
+        [(d.task, d.index, d.dough_initial, d.dough_steps[-1], d.goal, d.tool_points, d.tool_poses[[0, -1]])
+         for demos in good.values() for d in demos[:sheet_per_task]],
+    )  # fmt: skip
+    report["files"] = [str(root / "check.json"), str(root / "contact_sheet.png")]
+    return report

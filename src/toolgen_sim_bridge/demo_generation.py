@@ -1,0 +1,195 @@
+"""Demonstration generation: per demo an initial configuration, the scripted skill (optionally refined toward the
+task's sampled goal by the TrajOpt oracle) and its simulated rollout, written in the schema of
+`toolgen_common.dataset`. Resumable (a demo whose file loads is skipped); plain worker processes or Ray."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from toolgen_common import HORIZON, TASKS
+from toolgen_common.dataset import (
+    SCHEMA_VERSION,
+    TRACKED_POINTS,
+    DatasetError,
+    Demo,
+    demo_path,
+    load_demo,
+    save_demo,
+    write_manifest,
+)
+from toolgen_common.progress import Progress
+
+
+@dataclass(frozen=True)
+class DemoJob:
+    task: str
+    index: int
+    seed: int
+    profile: str
+    refine_iters: int = 0
+
+
+def versions() -> str:
+    from importlib.metadata import version
+
+    import taichi
+
+    return json.dumps({"toolgen": version("toolgen-ros2"), "taichi": ".".join(map(str, taichi.__version__)),
+                       "numpy": np.__version__, "schema": SCHEMA_VERSION})  # fmt: skip
+
+
+def min_tool_distance(tool, poses: np.ndarray, frames: np.ndarray) -> float:
+    """Smallest signed distance from the tool surface to any tracked particle over the demo [m]."""
+    best = np.inf
+    for pose, particles in zip(poses, frames, strict=True):
+        local = Rotation.from_quat(pose[3:]).inv().apply(particles - pose[:3])
+        best = min(best, float(tool.signed_distance(local).min()))
+    return best
+
+
+_WORKER_STATE: dict = {}
+
+
+def worker_sim(profile: str, threads: int | None):
+    """One DoughSim per process (Taichi initialises once per process)."""
+    if "sim" not in _WORKER_STATE:
+        from toolgen_sim_bridge.config import sim_config
+        from toolgen_sim_bridge.env import DoughSim
+        from toolgen_sim_bridge.runtime import init_taichi
+
+        init_taichi("cpu", cpu_threads=threads)
+        config = sim_config(profile)
+        _WORKER_STATE.update(sim=DoughSim(config, 1), config=config)
+    return _WORKER_STATE["sim"], _WORKER_STATE["config"]
+
+
+def make_demo(job: DemoJob, threads: int | None = None) -> Demo:
+    """Initial configuration -> scripted skill (optionally refined toward the task's geometric goal) -> rollout."""
+    from toolgen_sim_bridge.library import load_library_tool
+    from toolgen_sim_bridge.rollout import chamfer_scores, simulate
+    from toolgen_sim_bridge.tasks import sample_task, scripted_actions
+
+    sim, config = worker_sim(job.profile, threads)
+    instance = sample_task(job.task, job.seed, config.n_particles)
+    tool = load_library_tool(instance.tool_name, resolution=config.sdf_resolution)
+    actions = scripted_actions(instance, HORIZON, config.max_step_translation_m)
+    goal_source = "hindsight"
+    if job.refine_iters > 0 and instance.goal is not None:
+        from toolgen_sim_bridge.config import TrajOptConfig
+        from toolgen_sim_bridge.trajopt import optimise_actions
+
+        actions = optimise_actions(
+            config, instance, tool, instance.goal, actions, TrajOptConfig(iterations=job.refine_iters)
+        ).actions
+        goal_source = "sampled"
+    frames, poses = simulate(sim, instance, tool, actions)
+    tracked = np.random.default_rng(job.seed).choice(config.n_particles, TRACKED_POINTS, replace=False)
+    steps = frames[:, tracked]
+    if goal_source == "hindsight":
+        goal = steps[-1]
+        ncd = chamfer_scores(frames[0], frames[-1], frames[-1])[0]
+    else:
+        goal_all = instance.goal
+        goal = goal_all[tracked]
+        ncd = chamfer_scores(frames[0], frames[-1], goal_all)[0]
+    return Demo(
+        task=job.task, tool=tool.name, index=job.index, seed=job.seed, goal_source=goal_source, profile=job.profile,
+        versions=versions(), dough_initial=steps[0], goal=goal, dough_steps=steps, tool_points=tool.points,
+        tool_initial_pose=instance.initial_tool_pose, reset_pose=instance.reset_pose, actions=actions,
+        tool_poses=poses, normalized_chamfer_decrease=ncd, min_tool_distance_m=min_tool_distance(tool, poses, steps),
+    )  # fmt: skip
+
+
+def _run_job(job: DemoJob, out: str, threads: int | None) -> str:
+    save_demo(demo_path(Path(out), job.task, job.index), make_demo(job, threads))
+    return job.task
+
+
+def plan_jobs(per_task: int, tasks: Iterable[str], profile: str, base_seed: int, refine_iters: int) -> list[DemoJob]:
+    return [DemoJob(t, i, base_seed + i, profile, refine_iters) for t in tasks for i in range(per_task)]
+
+
+def generate(
+    out_dir: str | Path,
+    per_task: int,
+    tasks: Iterable[str] = TASKS,
+    workers: int = 1,
+    ray_address: str | None = None,
+    profile: str = "cpu",
+    base_seed: int = 0,
+    refine_iters: int = 0,
+    progress: Callable[[int, str], Progress] = Progress,
+) -> dict:
+    """Generate (or finish generating) a dataset; demos whose file exists and loads are skipped."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = plan_jobs(per_task, tuple(tasks), profile, base_seed, refine_iters)
+    todo = []
+    for job in jobs:
+        try:
+            load_demo(demo_path(out, job.task, job.index))
+        except DatasetError:
+            todo.append(job)
+    started = time.perf_counter()
+    bar = progress(len(todo), "demos")
+    if todo:
+        if ray_address:
+            _run_with_ray(todo, out, workers, ray_address, bar)
+        elif workers > 1:
+            _run_with_processes(todo, out, workers, bar)
+        else:
+            for job in todo:
+                _run_job(job, str(out), None)
+                bar.advance(f"{job.task} {job.index}")
+    elapsed = time.perf_counter() - started
+    write_manifest(out, [(j.task, j.index, j.seed) for j in jobs], profile=profile, base_seed=base_seed,
+                   refine_iters=refine_iters)  # fmt: skip
+    return {"generated": len(todo), "skipped": len(jobs) - len(todo), "total": len(jobs), "wall_s": elapsed,
+            "demos_per_hour": len(todo) / elapsed * 3600 if todo and elapsed > 0 else None}  # fmt: skip
+
+
+def _threads_per_worker(workers: int) -> int:
+    return max(1, (os.cpu_count() or 1) // workers)
+
+
+def _run_with_processes(todo: list[DemoJob], out: Path, workers: int, bar: Progress) -> None:
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    threads = _threads_per_worker(workers)
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        futures = {pool.submit(_run_job, job, str(out), threads): job for job in todo}
+        for future in as_completed(futures):
+            job = futures[future]
+            future.result()
+            bar.advance(f"{job.task} {job.index}")
+
+
+def _run_with_ray(todo: list[DemoJob], out: Path, workers: int, address: str, bar: Progress) -> None:
+    """The same jobs as Ray tasks. `address` "local" starts a private local Ray on 127.0.0.1 for this run."""
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    import ray
+
+    if address == "local":
+        ray.init(num_cpus=workers, include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=False)
+    else:
+        ray.init(address=address, log_to_driver=False)
+    try:
+        remote = ray.remote(num_cpus=1)(_run_job)
+        threads = _threads_per_worker(workers) if address == "local" else None
+        pending = {remote.remote(job, str(out.resolve()), threads): job for job in todo}
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            job = pending.pop(ready[0])
+            ray.get(ready[0])
+            bar.advance(f"{job.task} {job.index}")
+    finally:
+        ray.shutdown()

@@ -1,0 +1,209 @@
+"""The executor's streaming state machine without ROS: a simulated clock, an arm that follows (or not), and
+every path: stream, preempt with handover, cancel to rest, tracking abort, stale state, failed plan after a
+preemption, invalid goals. Real IK and Ruckig; no node, no DDS."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from toolgen_executor.config import ExecutorConfig, SmoothingConfig
+from toolgen_executor.kinematics import UnreachableError
+from toolgen_executor.limits import DDQ_MAX, DQ_MAX, Q_READY
+from toolgen_executor.offline import demo_tool_path
+from toolgen_executor.planning import InvalidTrajectoryError, TrajectoryPlanner
+from toolgen_executor.safety import TrackingError
+from toolgen_executor.streaming import Goal, NoRobotStateError, Outcome, RobotPort, StreamingCore
+
+PERIOD_S = 0.1  # short waypoint periods keep the simulated motions short
+LIMIT_SCALE = SmoothingConfig().limit_scale
+
+
+class SimulatedArm:
+    """A simulated clock and an arm: it follows every command exactly unless `frozen` (it stays where it is) or
+    `dead_after` commands were received (joint_states stop: the last measurement keeps its old stamp)."""
+
+    def __init__(self, q0, frozen=False, dead_after=None, publishing=True):
+        self.t = 1000.0
+        self.q = np.asarray(q0, dtype=float)
+        self.stamp = self.t if publishing else None
+        self.frozen, self.dead_after = frozen, dead_after
+        self.sent: list[tuple[float, np.ndarray, np.ndarray]] = []  # (due, q, dq)
+        self.rest_calls = 0
+        self.on_send = None  # callable(count) run after each command, to trigger preempt / cancel
+
+    def clock(self) -> float:
+        return self.t
+
+    def sleep(self, seconds: float) -> None:
+        self.t += max(seconds, 0.0)
+
+    def send(self, q, dq, due) -> None:
+        self.sent.append((due, np.array(q), np.array(dq)))
+        alive = self.dead_after is None or len(self.sent) < self.dead_after
+        if alive:
+            if not self.frozen:
+                self.q = np.array(q)
+            self.stamp = self.t
+        if self.on_send:
+            self.on_send(len(self.sent))
+
+    def measure(self):
+        return None if self.stamp is None else (self.q.copy(), self.stamp)
+
+    def port(self) -> RobotPort:
+        def rest(q, duration):
+            self.rest_calls += 1
+
+        return RobotPort(clock=self.clock, sleep=self.sleep, send=self.send, measure=self.measure, on_rest=rest)
+
+    def sent_q(self):
+        return np.array([q for _, q, _ in self.sent])
+
+    def sent_dq(self):
+        return np.array([dq for _, _, dq in self.sent])
+
+
+@pytest.fixture(scope="module")
+def planner():
+    return TrajectoryPlanner(ExecutorConfig(smoothing=SmoothingConfig(waypoint_period_s=PERIOD_S)))
+
+
+@pytest.fixture(scope="module")
+def sweep(planner):
+    tool_poses, dough, grasp = demo_tool_path(planner)
+    return Goal(tool_poses, dough, grasp, waypoint_period_s=PERIOD_S)
+
+
+def make_core(arm, planner, **config):
+    return StreamingCore(ExecutorConfig(smoothing=SmoothingConfig(waypoint_period_s=PERIOD_S), **config), arm.port(),
+                         planner)  # fmt: skip
+
+
+def assert_continuous_and_within_limits(arm):
+    """Consecutive commands never jump: velocity and acceleration implied by the stream stay within the limits."""
+    due = np.array([d for d, _, _ in arm.sent])
+    assert (np.diff(due) > 0).all(), "commands are not in time order"
+    dt = np.diff(due)[:, None]
+    velocity = np.diff(arm.sent_q(), axis=0) / dt
+    assert (np.abs(velocity) <= DQ_MAX * LIMIT_SCALE * 1.05).all()
+    acceleration = np.diff(arm.sent_dq(), axis=0) / dt
+    assert (np.abs(acceleration) <= DDQ_MAX * LIMIT_SCALE * 1.05).all()
+
+
+def test_a_goal_streams_every_sample_in_time_and_reports_each_waypoint(planner, sweep):
+    arm = SimulatedArm(Q_READY)
+    waypoints = []
+    outcome, plan = make_core(arm, planner).run(sweep, feedback=lambda i, e: waypoints.append((i, e)))
+    assert outcome is Outcome.OK
+    assert len(arm.sent) == len(plan.trajectory.t)  # nothing dropped when the clock keeps up
+    np.testing.assert_allclose(arm.sent_q()[-1], plan.q_waypoints[-1], atol=1e-6)
+    assert [i for i, _ in waypoints] == list(range(51))
+    assert max(e for _, e in waypoints) < 1e-3  # a perfect arm tracks within a millimetre
+    assert_continuous_and_within_limits(arm)
+
+
+def test_cancel_brings_the_arm_to_rest_smoothly(planner, sweep):
+    arm = SimulatedArm(Q_READY)
+    outcome, plan = make_core(arm, planner).run(sweep, cancel_requested=lambda: len(arm.sent) >= 40)
+    assert outcome is Outcome.CANCELED
+    assert len(arm.sent) < len(plan.trajectory.t)
+    moving = np.abs(arm.sent_dq()[39]).max()
+    assert moving > 0.01  # it was cancelled in motion...
+    np.testing.assert_allclose(arm.sent_dq()[-1], 0.0, atol=1e-9)  # ...and ends at rest
+    assert arm.rest_calls == 1
+    assert_continuous_and_within_limits(arm)
+
+
+def test_preemption_hands_over_the_moving_state_to_the_next_goal(planner, sweep):
+    arm = SimulatedArm(Q_READY)
+    core = make_core(arm, planner)
+    arm.on_send = lambda count: core.preempt() if count == 40 else None
+    outcome, _ = core.run(sweep)
+    assert outcome is Outcome.PREEMPTED and len(arm.sent) == 40
+    last_q, last_dq = arm.sent_q()[-1], arm.sent_dq()[-1]
+    assert np.abs(last_dq).max() > 0.01  # preempted while moving: no stop in between
+    arm.on_send = None
+    outcome, plan = core.run(sweep)
+    assert outcome is Outcome.OK
+    np.testing.assert_allclose(plan.trajectory.q[0], last_q, atol=1e-9)  # starts where the first one left off
+    np.testing.assert_allclose(plan.trajectory.dq[0], last_dq, atol=1e-9)  # at the same velocity
+    assert arm.rest_calls == 0
+    assert_continuous_and_within_limits(arm)
+
+
+def test_a_goal_preempted_before_it_moves_never_moves(planner, sweep):
+    arm = SimulatedArm(Q_READY)
+    core = make_core(arm, planner)
+    # While goal A streams, goal B is accepted (preempt) and then itself preempted by C before it got the arm.
+    arm.on_send = lambda count: core.preempt() if count == 10 else None
+    assert core.run(sweep)[0] is Outcome.PREEMPTED
+    assert len(arm.sent) == 10
+
+
+def test_tracking_abort_comes_to_rest_then_raises(planner, sweep):
+    arm = SimulatedArm(Q_READY, frozen=True)  # the arm does not follow
+    with pytest.raises(TrackingError, match="exceeds 30 mm"):
+        make_core(arm, planner).run(sweep)
+    np.testing.assert_allclose(arm.sent_dq()[-1], 0.0, atol=1e-9)
+    assert arm.rest_calls == 1
+    assert_continuous_and_within_limits(arm)
+
+
+def test_joint_states_that_stop_during_a_goal_stop_the_arm(planner, sweep):
+    arm = SimulatedArm(Q_READY, dead_after=30)
+    with pytest.raises(NoRobotStateError, match="joint_states stopped"):
+        make_core(arm, planner, joint_state_timeout_s=0.5).run(sweep)
+    stopped_at = arm.sent[-1][0]
+    last_state = arm.stamp
+    assert 0.5 < stopped_at - last_state < 1.5  # noticed within about the timeout (plus the stop itself)
+    np.testing.assert_allclose(arm.sent_dq()[-1], 0.0, atol=1e-9)
+
+
+def test_no_or_stale_joint_state_at_the_start_refuses_the_goal(planner, sweep):
+    silent = SimulatedArm(Q_READY, publishing=False)
+    with pytest.raises(NoRobotStateError, match="no joint_states received within 2 s"):
+        make_core(silent, planner).run(sweep)
+    dead = SimulatedArm(Q_READY)
+    dead.t += 3.0  # the robot stopped publishing 3 s ago
+    with pytest.raises(NoRobotStateError, match=r"5\.0 s old"):
+        make_core(dead, planner).run(sweep)
+    assert silent.sent == [] and dead.sent == []
+
+
+def test_a_failed_plan_after_a_preemption_brings_the_moving_arm_to_rest(planner, sweep):
+    arm = SimulatedArm(Q_READY)
+    core = make_core(arm, planner)
+    arm.on_send = lambda count: core.preempt() if count == 40 else None
+    assert core.run(sweep)[0] is Outcome.PREEMPTED
+    arm.on_send = None
+    far_dough = sweep.dough_in_base.copy()
+    far_dough[:3, 3] = [2.0, 0.0, 0.0]  # 2 m away: unreachable
+    with pytest.raises(UnreachableError):
+        core.run(Goal(sweep.tool_poses, far_dough, sweep.tool_in_flange, PERIOD_S))
+    assert len(arm.sent) > 40
+    np.testing.assert_allclose(arm.sent_dq()[-1], 0.0, atol=1e-9)
+    assert_continuous_and_within_limits(arm)
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda g: replace(g, tool_poses=np.zeros((0, 4, 4))), "empty"),
+        (lambda g: replace(g, tool_poses=g.tool_poses[:10]), "expected 51 tool poses"),
+        (lambda g: replace(g, waypoint_period_s=-1.0), "positive number of seconds"),
+        (lambda g: replace(g, waypoint_period_s=float("nan")), "positive number of seconds"),
+    ],
+)
+def test_invalid_goals_are_refused_before_anything_moves(planner, sweep, change, message):
+    arm = SimulatedArm(Q_READY)
+    with pytest.raises(InvalidTrajectoryError, match=message):
+        make_core(arm, planner).run(change(sweep))
+    assert arm.sent == []
+
+
+def test_any_pose_count_when_num_waypoints_is_zero(planner, sweep):
+    arm = SimulatedArm(Q_READY)
+    assert (
+        make_core(arm, planner, num_waypoints=0).run(replace(sweep, tool_poses=sweep.tool_poses[:10]))[0] is Outcome.OK
+    )
