@@ -44,11 +44,17 @@ def add_task_argument(parser: argparse.ArgumentParser, *, required: bool = True,
     parser.add_argument("--task", required=required, choices=TASKS, help=help)
 
 
-def add_bench_output(parser: argparse.ArgumentParser) -> None:
+def add_benchmark(bench, name: str, help: str, run) -> argparse.ArgumentParser:
+    """A `toolgen bench NAME` target: `run(args)` returns a dict, printed as JSON (one line with --json).
+    Returns the parser so the role can add its own options."""
+    parser = bench.add_parser(name, help=help)
     parser.add_argument("--json", action="store_true", help="one-line JSON (default: indented)")
 
+    def command(args) -> int:
+        import json
 
-def print_report(report: dict, one_line: bool = False) -> None:
-    import json
+        print(json.dumps(run(args), indent=None if args.json else 2))
+        return EXIT_OK
 
-    print(json.dumps(report, indent=None if one_line else 2))
+    parser.set_defaults(func=command)
+    return parser

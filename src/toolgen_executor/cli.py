@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 
-from toolgen_common.cli_support import EXIT_BAD_INPUT, EXIT_OK, add_bench_output, print_report
+from toolgen_common.cli_support import EXIT_BAD_INPUT, EXIT_OK, add_benchmark
 from toolgen_executor.config import ExecutorConfig, SmoothingConfig
 
 _SMOOTHING = SmoothingConfig()
@@ -35,11 +35,10 @@ def _cmd_execute(args) -> int:
     return EXIT_OK
 
 
-def _cmd_bench_executor(args) -> int:
+def _bench_executor(args) -> dict:
     from toolgen_executor.offline import run_benchmark
 
-    print_report(run_benchmark(repeats=max(args.repeats, 3)), args.json)
-    return EXIT_OK
+    return run_benchmark(repeats=max(args.repeats, 3))
 
 
 def register(commands, bench) -> None:
@@ -59,7 +58,5 @@ def register(commands, bench) -> None:
     p.add_argument("--stop-at-waypoints", action="store_true")
     p.set_defaults(func=_cmd_execute)
 
-    p = bench.add_parser("executor", help="IK + smoothing + checks of a 51-waypoint tool sweep")
-    add_bench_output(p)
+    p = add_benchmark(bench, "executor", "IK + smoothing + checks of a 51-waypoint tool sweep", _bench_executor)
     p.add_argument("--repeats", type=int, default=3, help="timed runs (at least 3)")
-    p.set_defaults(func=_cmd_bench_executor)

@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from toolgen_common.cli_support import EXIT_BAD_INPUT, EXIT_OK, add_bench_output, print_report
+from toolgen_common.cli_support import EXIT_BAD_INPUT, EXIT_OK, add_benchmark
 
 # Subcommands that are one-off nodes: the application hands their arguments to the node's own parser unchanged.
 NODE_COMMANDS = {
@@ -30,11 +30,10 @@ def _cmd_perceive(args) -> int:
     return EXIT_OK
 
 
-def _cmd_bench_perception(args) -> int:
+def _bench_perception(args) -> dict:
     from toolgen_perception.offline import run_benchmark
 
-    print_report(run_benchmark(repeats=max(args.repeats, 3)), args.json)
-    return EXIT_OK
+    return run_benchmark(repeats=max(args.repeats, 3))
 
 
 def register(commands, bench) -> None:
@@ -54,7 +53,5 @@ def register(commands, bench) -> None:
     ):
         clouds_commands.add_parser(name, help=f"{summary} (options: toolgen clouds {name} --help)", add_help=False)
 
-    p = bench.add_parser("perception", help="the fusion pipeline on a synthetic three-camera scene")
-    add_bench_output(p)
+    p = add_benchmark(bench, "perception", "the fusion pipeline on a synthetic three-camera scene", _bench_perception)
     p.add_argument("--repeats", type=int, default=3, help="timed runs (at least 3)")
-    p.set_defaults(func=_cmd_bench_perception)

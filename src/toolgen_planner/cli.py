@@ -10,9 +10,8 @@ from toolgen_common.cli_support import (
     EXIT_BAD_INPUT,
     EXIT_ERROR_ANSWER,
     EXIT_OK,
-    add_bench_output,
+    add_benchmark,
     config_default,
-    print_report,
 )
 from toolgen_planner.config import METHODS, PoseOptConfig
 
@@ -69,11 +68,10 @@ def _cmd_align(args) -> int:
     return EXIT_OK
 
 
-def _cmd_bench_pose_opt(args) -> int:
+def _bench_pose_opt(args) -> dict:
     from toolgen_planner.bench_pose_opt import run_benchmark
 
-    print_report(run_benchmark(problems=args.problems, fast_repeats=args.repeats), args.json)
-    return EXIT_OK
+    return run_benchmark(problems=args.problems, fast_repeats=args.repeats)
 
 
 def register(commands, bench) -> None:
@@ -105,8 +103,6 @@ def register(commands, bench) -> None:
                    help="H (the generated file must hold H+1 clouds)")  # fmt: skip
     p.set_defaults(func=_cmd_align)
 
-    p = bench.add_parser("pose-opt", help="paper-faithful vs fast pose optimiser on synthetic problems")
-    add_bench_output(p)
+    p = add_benchmark(bench, "pose-opt", "paper-faithful vs fast pose optimiser on synthetic problems", _bench_pose_opt)
     p.add_argument("--problems", type=int, default=3, help="number of synthetic problems")
     p.add_argument("--repeats", type=int, default=3, help="timed runs of the fast optimiser per problem")
-    p.set_defaults(func=_cmd_bench_pose_opt)

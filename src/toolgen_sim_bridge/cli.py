@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 
 from toolgen_common import TASKS
-from toolgen_common.cli_support import EXIT_FAILURE, EXIT_OK, add_bench_output, add_task_argument, print_report
+from toolgen_common.cli_support import EXIT_FAILURE, EXIT_OK, add_benchmark, add_task_argument
 from toolgen_sim_bridge.config import PROFILES
 
 ARCHS = ("cpu", "cuda")
@@ -92,11 +92,10 @@ def _cmd_demos_oracle(args) -> int:
     return EXIT_OK
 
 
-def _cmd_bench_sim(args) -> int:
+def _bench_sim(args) -> dict:
     from toolgen_sim_bridge.bench import run
 
-    print_report(run(), args.json)
-    return EXIT_OK
+    return run()
 
 
 def register(commands, bench) -> None:
@@ -154,6 +153,4 @@ def register(commands, bench) -> None:
     p.add_argument("--out", help="write the JSON report here too")
     p.set_defaults(func=_cmd_demos_oracle)
 
-    p = bench.add_parser("sim", help="simulator throughput (particle-substeps/s), compile and episode times")
-    add_bench_output(p)
-    p.set_defaults(func=_cmd_bench_sim)
+    add_benchmark(bench, "sim", "simulator throughput (particle-substeps/s), compile and episode times", _bench_sim)

@@ -115,30 +115,26 @@ def test_cancel_brings_the_arm_to_rest_smoothly(planner, sweep):
     assert_continuous_and_within_limits(arm)
 
 
+def preempted_while_moving(arm, core, goal, after_commands=40):
+    """Run `goal` and preempt it (a newer goal arrived) after `after_commands` commands."""
+    arm.on_send = lambda count: core.preempt() if count == after_commands else None
+    outcome, _ = core.run(goal)
+    arm.on_send = None
+    assert outcome is Outcome.PREEMPTED and len(arm.sent) == after_commands
+    assert np.abs(arm.sent_dq()[-1]).max() > 0.01  # preempted while moving: no stop in between
+
+
 def test_preemption_hands_over_the_moving_state_to_the_next_goal(planner, sweep):
     arm = SimulatedArm(Q_READY)
     core = make_core(arm, planner)
-    arm.on_send = lambda count: core.preempt() if count == 40 else None
-    outcome, _ = core.run(sweep)
-    assert outcome is Outcome.PREEMPTED and len(arm.sent) == 40
+    preempted_while_moving(arm, core, sweep)
     last_q, last_dq = arm.sent_q()[-1], arm.sent_dq()[-1]
-    assert np.abs(last_dq).max() > 0.01  # preempted while moving: no stop in between
-    arm.on_send = None
     outcome, plan = core.run(sweep)
     assert outcome is Outcome.OK
     np.testing.assert_allclose(plan.trajectory.q[0], last_q, atol=1e-9)  # starts where the first one left off
     np.testing.assert_allclose(plan.trajectory.dq[0], last_dq, atol=1e-9)  # at the same velocity
     assert arm.rest_calls == 0
     assert_continuous_and_within_limits(arm)
-
-
-def test_a_goal_preempted_before_it_moves_never_moves(planner, sweep):
-    arm = SimulatedArm(Q_READY)
-    core = make_core(arm, planner)
-    # While goal A streams, goal B is accepted (preempt) and then itself preempted by C before it got the arm.
-    arm.on_send = lambda count: core.preempt() if count == 10 else None
-    assert core.run(sweep)[0] is Outcome.PREEMPTED
-    assert len(arm.sent) == 10
 
 
 def test_tracking_abort_comes_to_rest_then_raises(planner, sweep):
@@ -174,9 +170,7 @@ def test_no_or_stale_joint_state_at_the_start_refuses_the_goal(planner, sweep):
 def test_a_failed_plan_after_a_preemption_brings_the_moving_arm_to_rest(planner, sweep):
     arm = SimulatedArm(Q_READY)
     core = make_core(arm, planner)
-    arm.on_send = lambda count: core.preempt() if count == 40 else None
-    assert core.run(sweep)[0] is Outcome.PREEMPTED
-    arm.on_send = None
+    preempted_while_moving(arm, core, sweep)
     far_dough = sweep.dough_in_base.copy()
     far_dough[:3, 3] = [2.0, 0.0, 0.0]  # 2 m away: unreachable
     with pytest.raises(UnreachableError):
