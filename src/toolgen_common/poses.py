@@ -3,6 +3,9 @@ that messages, rig files and command-line arguments share."""
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -30,6 +33,34 @@ def pose_matrix(translation, quaternion_xyzw=(0.0, 0.0, 0.0, 1.0), name: str = "
 def pose_vectors(T: np.ndarray) -> tuple[list[float], list[float]]:
     """(4, 4) -> (translation [x, y, z], quaternion [x, y, z, w])."""
     return [float(v) for v in T[:3, 3]], [float(v) for v in Rotation.from_matrix(T[:3, :3]).as_quat()]
+
+
+def load_tool_poses(path: str | Path) -> np.ndarray:
+    """(N, 4, 4) tool poses from a file: `toolgen align`'s poses.json (`tool_poses` as 4x4 lists), a planner
+    response saved by `toolgen plan --out` (`tool_poses` as position + orientation_xyzw), or an (N, 4, 4) .npy.
+    Raises FileNotFoundError or PoseError naming the problem."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"poses file {path} does not exist")
+    if path.suffix == ".npy":
+        poses = np.load(path, allow_pickle=False)
+    else:
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise PoseError(f"{path}: not JSON ({exc})") from exc
+        entries = data.get("tool_poses") if isinstance(data, dict) else None
+        if not entries:
+            raise PoseError(f"{path}: no 'tool_poses' (expected the output of `toolgen align` or `toolgen plan --out`)")
+        if isinstance(entries[0], dict):
+            poses = [pose_matrix(e["position"], e["orientation_xyzw"], f"{path}: tool_poses[{i}]")
+                     for i, e in enumerate(entries)]  # fmt: skip
+        else:
+            poses = entries
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4) or not np.isfinite(poses).all():
+        raise PoseError(f"{path}: expected finite (N, 4, 4) tool poses, got shape {poses.shape}")
+    return poses
 
 
 def look_at_camera(target, azimuth: float, distance: float, elevation_deg: float, aim_offset=(0.0, 0.0, 0.0)):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import statistics
 import time
 from pathlib import Path
@@ -20,19 +19,6 @@ def pose_from_args(values) -> np.ndarray:
     if len(values) not in (3, 7):
         raise ValueError(f"a pose is 'x y z' or 'x y z qx qy qz qw', got {len(values)} numbers")
     return pose_matrix(values[:3], values[3:] or (0.0, 0.0, 0.0, 1.0), "pose argument", tolerance=np.inf)
-
-
-def load_tool_poses(path: str | Path) -> np.ndarray:
-    """The `tool_poses` (H+1, 4, 4) of a poses.json written by `toolgen align`, or a .npy of that shape."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"poses file {path} does not exist")
-    if path.suffix == ".npy":
-        return np.load(path)
-    data = json.loads(path.read_text())
-    if "tool_poses" not in data:
-        raise ValueError(f"{path}: no 'tool_poses' key (expected the output of `toolgen align`)")
-    return np.asarray(data["tool_poses"], dtype=np.float64)
 
 
 def plot_plan(plan: ExecutionPlan, out: str | Path) -> None:

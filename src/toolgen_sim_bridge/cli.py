@@ -7,18 +7,19 @@ import json
 
 from toolgen_common import TASKS
 from toolgen_common.cli_support import EXIT_FAILURE, EXIT_OK, add_benchmark, add_task_argument
-from toolgen_sim_bridge.config import PROFILES
+from toolgen_sim_bridge.config import DEFAULT_STEPS_PER_WAYPOINT, PROFILES
 
 ARCHS = ("cpu", "cuda")
 
 
 def _cmd_sim_rollout(args) -> int:
+    from toolgen_common.poses import load_tool_poses
     from toolgen_sim_bridge.config import sim_config
     from toolgen_sim_bridge.rollout import load_actions, load_tool, run_rollout
     from toolgen_sim_bridge.runtime import init_taichi
 
-    if (args.actions is None) == (not args.scripted):
-        raise ValueError("give exactly one of --actions FILE and --scripted")
+    if sum([args.actions is not None, args.scripted, args.poses is not None]) != 1:
+        raise ValueError("give exactly one of --actions FILE, --poses FILE and --scripted")
     tool_name = args.tool if args.tool or args.tool_mesh else None
     if tool_name is None and args.tool_mesh is None:
         from toolgen_sim_bridge.library import training_tool
@@ -27,8 +28,10 @@ def _cmd_sim_rollout(args) -> int:
     config = sim_config(args.profile)
     tool = load_tool(tool_name, args.tool_mesh, friction=args.friction, resolution=config.sdf_resolution)
     actions = load_actions(args.actions) if args.actions else None
+    plan = load_tool_poses(args.poses) if args.poses else None
     init_taichi(args.arch)
-    result = run_rollout(config, args.task, tool, actions, seed=args.seed, random_initial_pose=args.random_initial_pose)
+    result = run_rollout(config, args.task, tool, actions, seed=args.seed, random_initial_pose=args.random_initial_pose,
+                         plan=plan, steps_per_waypoint=args.steps_per_waypoint)  # fmt: skip
     summary = result.summary()
     if args.render or args.png:
         from toolgen_sim_bridge.render import VIEW_ELEVATION_DEG, render_gif, render_summary, tool_cloud_world
@@ -109,8 +112,16 @@ def register(commands, bench) -> None:
     p.add_argument("--friction", type=float, default=0.0, help="tool friction for --tool-mesh")
     p.add_argument("--actions", help="(50, 6) actions [dx dy dz m, rx ry rz rad] per step (.npy, .txt, .csv)")
     p.add_argument("--scripted", action="store_true", help="use the task's scripted skill")
+    p.add_argument(
+        "--poses",
+        help="a plan: H+1 tool poses, dough frame (poses.json of `toolgen align`, a response of `toolgen plan "
+        "--out`, or (H+1, 4, 4) .npy); T_0 teleported, then tracked",
+    )
+    p.add_argument("--steps-per-waypoint", type=int, default=DEFAULT_STEPS_PER_WAYPOINT,
+                   help="bounded simulator steps allowed to reach each waypoint of --poses")  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="task configuration seed")
-    p.add_argument("--random-initial-pose", action="store_true", help="rotate the tool's initial pose randomly")
+    p.add_argument("--random-initial-pose", action="store_true",
+                   help="park the tool at a random pose above the table before the episode")  # fmt: skip
     p.add_argument("--profile", choices=PROFILES, default=PROFILES[0])
     p.add_argument("--arch", choices=ARCHS, default=ARCHS[0])
     p.add_argument("--render", metavar="GIF", help="animated GIF of the rollout")

@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 from toolgen_common.validation import check_range
 
 PROFILES = ("cpu", "paper")
+# Plan execution: bounded simulator steps per waypoint (the public release tracks each waypoint with up to 5).
+DEFAULT_STEPS_PER_WAYPOINT = 5
 
 
 class SimConfigError(ValueError):

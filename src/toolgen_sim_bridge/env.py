@@ -155,6 +155,16 @@ class DoughSim:
             self.step_index = 0
         s.tool_active.from_numpy(np.array([sc.tool is not None for sc in scenes], np.int32))
 
+    def teleport_tools(self, poses: np.ndarray) -> None:
+        """Put every environment's tool at (B, 7) poses at once, without moving through the dough (the paper's
+        simulation protocol for the reset pose T_0)."""
+        poses = np.array(poses, dtype=np.float64).reshape(self.B, 7)
+        norms = np.linalg.norm(poses[:, 3:], axis=1, keepdims=True)
+        if not np.isfinite(poses).all() or (np.abs(norms - 1) > 1e-3).any():
+            raise SceneError("tool poses must be finite (7,) position + unit quaternion (x, y, z, w)")
+        poses[:, 3:] /= norms
+        self._pose = poses
+
     def particles(self) -> np.ndarray:
         """(B, N, 3) current particle positions [m]."""
         return self.solver.x.to_numpy()[:, self.frame]

@@ -1,9 +1,11 @@
-"""One simulated episode end to end: sample a task, load a tool, run scripted or given actions, score the
-result with the paper's metric and optionally render it. What `toolgen sim rollout` runs."""
+"""One simulated episode end to end: sample a task, load a tool, run scripted or given actions or execute a plan
+of tool poses, score the result with the paper's metric and optionally render it. What `toolgen sim rollout`
+runs."""
 
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -13,12 +15,12 @@ import torch
 from toolgen_common import HORIZON
 from toolgen_common.geometry import normalized_chamfer_decrease, task_chamfer
 from toolgen_sim_bridge.config import SimConfig
-from toolgen_sim_bridge.env import DoughSim, Scene
+from toolgen_sim_bridge.env import DoughSim
 from toolgen_sim_bridge.library import load_library_tool
+from toolgen_sim_bridge.mesh_import import ToolImportWarning, read_mesh
+from toolgen_sim_bridge.plan_execution import DEFAULT_STEPS_PER_WAYPOINT, PlanExecution, execute_plan, settle
 from toolgen_sim_bridge.tasks import TaskInstance, sample_task, scripted_actions
-from toolgen_sim_bridge.tools import Tool, load_mesh, make_tool
-
-SETTLE_STEPS = 10  # zero-action steps with the tool lifted out before the episode (as the release)
+from toolgen_sim_bridge.tools import Tool, make_tool
 
 
 class ActionsFileError(ValueError):
@@ -47,14 +49,23 @@ def load_actions(path: str | Path) -> np.ndarray:
 
 
 def load_tool(
-    name: str | None = None, mesh_path: str | Path | None = None, friction: float = 0.0, resolution: int = 64
+    name: str | None = None,
+    mesh_path: str | Path | None = None,
+    friction: float = 0.0,
+    resolution: int = 64,
+    scale: float | None = None,
+    longest_side_m: float | None = None,
 ) -> Tool:
-    """A library tool by name, or a user mesh (OBJ/PLY/STL, metres, tool frame at the working point)."""
+    """A library tool by name, or a mesh file (any format of `mesh_import`; its own origin and axes are the tool
+    frame; `scale` or `longest_side_m` set its units). Import warnings (units) go out as ToolImportWarning."""
     if (name is None) == (mesh_path is None):
         raise ValueError("give exactly one of a library tool name and a mesh path")
     if name is not None:
         return load_library_tool(name, resolution=resolution)
-    return make_tool(Path(mesh_path).stem, load_mesh(mesh_path), friction=friction, resolution=resolution)
+    imported = read_mesh(mesh_path, scale=scale, longest_side_m=longest_side_m)
+    for message in imported.warnings:
+        warnings.warn(f"{mesh_path}: {message}", ToolImportWarning, stacklevel=2)
+    return make_tool(Path(mesh_path).stem, imported.mesh, friction=friction, resolution=resolution)
 
 
 @dataclass
@@ -70,7 +81,9 @@ class RolloutResult:
     frames: np.ndarray  # (T + 1, N, 3) dough particles [m]
     tool_poses: np.ndarray  # (T + 1, 7)
     goal: np.ndarray  # (N, 3)
+    initial_tool_pose: np.ndarray  # (7,) where the tool was parked
     config: dict = field(default_factory=dict)
+    plan: PlanExecution | None = None  # set when a plan of tool poses was executed
 
     def summary(self) -> dict:
         return {
@@ -82,6 +95,9 @@ class RolloutResult:
             "chamfer_start_m2": self.chamfer_start,
             "chamfer_end_m2": self.chamfer_end,
             "goal": self.goal_source,
+            "initial_tool_pose": np.round(self.initial_tool_pose, 5).tolist(),
+            "reset_pose": np.round(self.tool_poses[0], 5).tolist(),
+            **({"plan": self.plan.summary()} if self.plan is not None else {}),
             "wall_s": round(self.wall_s, 2),
             "sim": self.config,
         }
@@ -89,7 +105,8 @@ class RolloutResult:
 
 def simulate(sim: DoughSim, instance: TaskInstance, tool: Tool, actions: np.ndarray):
     """Settle, teleport the tool to the reset pose, run the actions: (frames (T+1, N, 3), poses (T+1, 7))."""
-    sim.reset([Scene(instance.particles, instance.volume_m3, tool, instance.reset_pose)], settle_steps=SETTLE_STEPS)
+    settle(sim, instance, tool)
+    sim.teleport_tools(instance.reset_pose[None])
     frames, poses = [sim.particles()[0]], [sim.tool_poses()[0]]
     for action in actions:
         sim.step(action[None])
@@ -110,18 +127,29 @@ def run_rollout(
     actions: np.ndarray | None = None,
     seed: int = 0,
     random_initial_pose: bool = False,
+    plan: np.ndarray | None = None,
+    steps_per_waypoint: int = DEFAULT_STEPS_PER_WAYPOINT,
 ) -> RolloutResult:
-    """actions None: the task's scripted skill. Scoop goals come from the scripted skill with the task's
+    """actions and plan None: the task's scripted skill. plan: (H+1, 4, 4) tool poses in the dough frame,
+    executed as the paper does (`plan_execution`). Scoop goals come from the scripted skill with the task's
     training tool (simulated first when the rollout's own tool or actions differ)."""
+    if actions is not None and plan is not None:
+        raise ValueError("give actions or a plan, not both")
     started = time.perf_counter()
     instance = sample_task(task, seed, config.n_particles, random_initial_pose=random_initial_pose)
     sim = DoughSim(config, 1)
     scripted = scripted_actions(instance, HORIZON, config.max_step_translation_m)
-    actions = scripted if actions is None else np.asarray(actions, dtype=np.float64)
-    frames, poses = simulate(sim, instance, tool, actions)
+    execution = None
+    if plan is not None:
+        execution = execute_plan(sim, instance, tool, plan, steps_per_waypoint)
+        frames, poses = execution.frames, execution.tool_poses
+        actions = None
+    else:
+        actions = scripted if actions is None else np.asarray(actions, dtype=np.float64)
+        frames, poses = simulate(sim, instance, tool, actions)
     if instance.goal is not None:
         goal, source = instance.goal, "geometric"
-    elif tool.name == instance.tool_name and np.array_equal(actions, scripted):
+    elif actions is not None and tool.name == instance.tool_name and np.array_equal(actions, scripted):
         goal, source = frames[-1], f"scripted rollout of {instance.tool_name}"
     else:
         goal = simulate(sim, instance, load_library_tool(instance.tool_name, config.sdf_resolution), scripted)[0][-1]
@@ -139,5 +167,7 @@ def run_rollout(
         frames,
         poses,
         goal,
+        instance.initial_tool_pose,
         config.describe(),
+        execution,
     )

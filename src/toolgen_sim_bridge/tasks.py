@@ -2,8 +2,9 @@
 per task that does it with the task's training tool.
 
 Every sampler is a pure function of (seed, n_particles): dough box (size, position), the tool's initial
-pose (where it rests before acting, optionally rotated about a random axis by an angle in [0, 2 pi) for
-the paper's "random initial pose" setting), the reset pose T_0 a demonstration starts from, the skill
+pose (where it is parked before acting: above the dough in the reset orientation, or, for the "random initial
+pose" setting, a random SE(3) pose above the table clear of the dough, drawn independently of the reset pose),
+the reset pose T_0 a demonstration starts from, the skill
 parameters and, for Roll and Cut, a geometric goal (a volume-preserving sheet; the dough with one piece
 pushed away). Scoop goals are where the dough ends up after the scripted skill (as in the release).
 Actions are H = 50 per-step delta poses (see `motion`), within the `cpu`/`paper` per-step limits.
@@ -21,6 +22,10 @@ from toolgen_sim_bridge.library import TOOLS_BY_NAME, training_tool
 
 TABLE_Z = 0.0
 PARKING_HEIGHT_M = 0.2  # the tool's initial pose is this high above the dough centre
+# Random parking: the tool origin this far above the dough top (clear of it for tools up to 24 cm long) and
+# within this distance of the dough centre in x and y, in a uniformly random orientation.
+PARKING_CLEARANCE_M = (0.12, 0.15)
+PARKING_SPREAD_M = 0.05
 
 
 class UnknownTaskError(ValueError):
@@ -53,10 +58,12 @@ def uniform_box(rng: np.random.Generator, size, centre, n: int) -> np.ndarray:
     return (rng.uniform(-0.5, 0.5, (n, 3)) * np.asarray(size) + np.asarray(centre)).astype(np.float32)
 
 
-def random_rotation(rng: np.random.Generator) -> Rotation:
-    """About a uniformly random axis by an angle uniform in [0, 2 pi) (the paper's random initial pose)."""
-    axis = rng.normal(size=3)
-    return Rotation.from_rotvec(axis / np.linalg.norm(axis) * rng.uniform(0, 2 * np.pi))
+def parked_pose(rng: np.random.Generator, dough_centre, dough_height: float) -> np.ndarray:
+    """A random SE(3) pose above the table, clear of the dough, independent of any reset pose: the tool origin
+    PARKING_CLEARANCE_M above the dough top, within PARKING_SPREAD_M of its centre, uniformly random orientation."""
+    xy = np.asarray(dough_centre)[:2] + rng.uniform(-PARKING_SPREAD_M, PARKING_SPREAD_M, 2)
+    z = dough_height + rng.uniform(*PARKING_CLEARANCE_M)
+    return pose([xy[0], xy[1], z], Rotation.random(random_state=rng))
 
 
 def sample_task(task: str, seed: int, n_particles: int, random_initial_pose: bool = False) -> TaskInstance:
@@ -64,11 +71,12 @@ def sample_task(task: str, seed: int, n_particles: int, random_initial_pose: boo
         raise UnknownTaskError(task)
     rng = np.random.default_rng([TASKS.index(task), seed])
     instance = _SAMPLERS[task](rng, n_particles)
-    rotation = Rotation.from_quat(instance["reset_pose"][3:])
-    if random_initial_pose:
-        rotation = random_rotation(rng) * rotation
     centre = instance["dough_centre_m"]
-    initial = pose([centre[0], centre[1], PARKING_HEIGHT_M], rotation)
+    if random_initial_pose:  # its own stream: the configuration is the same with and without it
+        park_rng = np.random.default_rng([TASKS.index(task), seed, 1])
+        initial = parked_pose(park_rng, centre, instance["dough_size_m"][2])
+    else:
+        initial = pose([centre[0], centre[1], PARKING_HEIGHT_M], Rotation.from_quat(instance["reset_pose"][3:]))
     return TaskInstance(task=task, seed=seed, initial_tool_pose=initial, **instance)
 
 

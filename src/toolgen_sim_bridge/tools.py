@@ -14,11 +14,11 @@ from pathlib import Path
 import numpy as np
 import open3d as o3d
 
-MESH_SUFFIXES = (".obj", ".ply", ".stl")
+SAVE_SUFFIXES = (".obj", ".ply", ".stl")
 
 
 class ToolMeshError(ValueError):
-    """A tool mesh is missing, empty, not closed or of an unsupported format."""
+    """A tool mesh is missing, empty, degenerate, too thin for the SDF grid or of an unsupported format."""
 
 
 @dataclass(frozen=True)
@@ -110,26 +110,10 @@ def box(size, centre=(0.0, 0.0, 0.0)) -> TriMesh:
     return TriMesh(mesh.vertices + np.asarray(centre), mesh.triangles)
 
 
-def load_mesh(path: str | Path) -> TriMesh:
-    path = Path(path)
-    if path.suffix.lower() not in MESH_SUFFIXES:
-        raise ToolMeshError(f"{path}: unsupported mesh format {path.suffix!r}; use one of {MESH_SUFFIXES}")
-    if not path.is_file():
-        raise ToolMeshError(f"{path}: no such mesh file")
-    mesh = o3d.io.read_triangle_mesh(str(path))
-    if len(mesh.triangles) == 0:
-        raise ToolMeshError(f"{path}: the mesh has no triangles")
-    mesh.remove_duplicated_vertices()
-    vertices = np.asarray(mesh.vertices, dtype=np.float64)
-    if not np.isfinite(vertices).all():
-        raise ToolMeshError(f"{path}: the mesh has non-finite vertices")
-    return TriMesh(vertices, np.asarray(mesh.triangles, dtype=np.int64))
-
-
 def save_mesh(mesh: TriMesh, path: str | Path) -> None:
     path = Path(path)
-    if path.suffix.lower() not in MESH_SUFFIXES:
-        raise ToolMeshError(f"{path}: unsupported mesh format {path.suffix!r}; use one of {MESH_SUFFIXES}")
+    if path.suffix.lower() not in SAVE_SUFFIXES:
+        raise ToolMeshError(f"{path}: cannot write {path.suffix!r}; use one of {SAVE_SUFFIXES}")
     o3d_mesh = mesh.to_open3d()
     if path.suffix.lower() == ".stl":
         o3d_mesh.compute_triangle_normals()
@@ -193,6 +177,19 @@ class Tool:
         return value + np.linalg.norm(local_points - inside, axis=1)
 
 
+def _winding_numbers(part: TriMesh, points: np.ndarray) -> np.ndarray:
+    """Generalized winding numbers of (M, 3) points: about 1 inside, 0 outside, also for an open or self-
+    intersecting part (the sign is taken as |w|, so inward-facing triangles do not flip it)."""
+    import igl
+
+    faces = np.ascontiguousarray(part.triangles, dtype=np.int64)
+    vertices = np.ascontiguousarray(part.vertices, dtype=np.float64)
+    # The exact sum is cheaper for few triangles; the hierarchical approximation for many.
+    if len(faces) <= 4000:
+        return np.abs(igl.winding_number(vertices, faces, points))
+    return np.abs(igl.fast_winding_number(vertices, faces, points))
+
+
 def make_tool(
     name: str,
     mesh: TriMesh,
@@ -202,25 +199,21 @@ def make_tool(
     padding_m: float = 0.015,
     seed: int = 0,
 ) -> Tool:
-    """SDF grid (per-axis spacing over the padded bounding box) and surface cloud of a closed mesh.
+    """SDF grid (per-axis spacing over the padded bounding box) and surface cloud of a mesh.
 
-    Every connected component must be closed (watertight): the inside test counts ray crossings. Overlapping
-    components are fine: the SDF is the minimum over components.
+    Per connected part: the distance to its surface, negative where its generalized winding number exceeds 1/2
+    (so open, non-watertight, self-intersecting and wrongly wound parts have a well-defined inside; an open
+    part is closed across its holes). The tool's SDF is the minimum over parts. A mesh with no grid node
+    inside it (a zero-thickness sheet) is too thin for the grid and raises ToolMeshError.
     """
     if len(mesh.triangles) == 0:
         raise ToolMeshError(f"tool {name!r}: the mesh has no triangles")
     parts = _components(mesh)
-    for k, part in enumerate(parts):
-        if not part.to_open3d().is_watertight():
-            raise ToolMeshError(
-                f"tool {name!r}: mesh component {k} ({len(part.triangles)} triangles) is not closed; "
-                "the signed distance needs watertight parts"
-            )
     lo = mesh.vertices.min(0) - padding_m
     hi = mesh.vertices.max(0) + padding_m
     spacing = (hi - lo) / (resolution - 1)
     axes = [lo[d] + spacing[d] * np.arange(resolution) for d in range(3)]
-    query = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3).astype(np.float32)
+    query = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
     scenes = []
     for part in parts:
         scene = o3d.t.geometry.RaycastingScene()
@@ -228,10 +221,19 @@ def make_tool(
         scenes.append(scene)
 
     def union_sdf(points: np.ndarray) -> np.ndarray:
-        values = [sc.compute_signed_distance(o3d.core.Tensor(points.astype(np.float32))).numpy() for sc in scenes]
+        values = []
+        for part, scene in zip(parts, scenes, strict=True):
+            distance = scene.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy()
+            values.append(np.where(_winding_numbers(part, points) > 0.5, -distance, distance))
         return np.min(values, axis=0)
 
     sdf = union_sdf(query)
+    if not (sdf < 0).any():
+        raise ToolMeshError(
+            f"tool {name!r}: too thin for the SDF grid: no grid node (spacing {spacing.min() * 1e3:.2f}-"
+            f"{spacing.max() * 1e3:.2f} mm) lies inside the mesh; a zero-thickness surface needs a thickness "
+            "(solidify it in the modeller)"
+        )
     # Surface points of one part that lie inside another part are not on the tool's surface: drop them.
     candidates = surface_points(mesh, 4 * n_points, seed)
     on_surface = candidates[union_sdf(candidates) > -1e-4]
@@ -240,7 +242,7 @@ def make_tool(
     return Tool(
         name=name,
         mesh=mesh,
-        sdf=sdf.reshape(resolution, resolution, resolution),
+        sdf=sdf.reshape(resolution, resolution, resolution).astype(np.float32),
         sdf_lo=lo.astype(np.float32),
         sdf_spacing=spacing.astype(np.float32),
         points=on_surface[:n_points].astype(np.float32),

@@ -21,7 +21,7 @@ from toolgen_common.geometry import chamfer, nearest_sq_dist, quat_to_matrix
 from toolgen_sim_bridge.config import SimConfig, TrajOptConfig
 from toolgen_sim_bridge.env import DoughSim, Scene, clip_actions
 from toolgen_sim_bridge.motion import substep_poses
-from toolgen_sim_bridge.rollout import SETTLE_STEPS
+from toolgen_sim_bridge.plan_execution import SETTLE_STEPS
 from toolgen_sim_bridge.tasks import TaskInstance
 from toolgen_sim_bridge.tools import Tool
 

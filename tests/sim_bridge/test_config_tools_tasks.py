@@ -12,8 +12,9 @@ from toolgen_common.geometry import normalized_chamfer_decrease
 from toolgen_sim_bridge.config import MaterialConfig, SimConfigError, sim_config
 from toolgen_sim_bridge.env import ActionLimitError, check_actions, clip_actions
 from toolgen_sim_bridge.library import LIBRARY, load_library_tool, novel_tools, training_tool, write_library
+from toolgen_sim_bridge.mesh_import import read_mesh
 from toolgen_sim_bridge.tasks import UnknownTaskError, sample_task, scripted_actions
-from toolgen_sim_bridge.tools import ToolMeshError, TriMesh, box, lathe, load_mesh, make_tool, save_mesh
+from toolgen_sim_bridge.tools import ToolMeshError, TriMesh, box, lathe, make_tool, save_mesh
 
 
 def test_profiles_validate_and_report_their_stability_numbers():
@@ -69,8 +70,8 @@ def test_library_has_a_training_tool_and_five_novel_tools_per_task(tmp_path):
     manifest = json.loads(write_library(tmp_path).read_text())
     assert len(manifest["tools"]) == len(LIBRARY)
     for entry in manifest["tools"]:
-        mesh = load_mesh(tmp_path / entry["mesh"])
-        make_tool(entry["name"], mesh)  # raises unless every part is closed
+        mesh = read_mesh(tmp_path / entry["mesh"]).mesh
+        assert make_tool(entry["name"], mesh).sdf.min() < 0
         assert np.allclose(mesh.vertices.max(0) - mesh.vertices.min(0), entry["extent_m"], atol=1e-3)
 
 
@@ -78,19 +79,18 @@ def test_library_has_a_training_tool_and_five_novel_tools_per_task(tmp_path):
 def test_user_meshes_load_in_every_format(tmp_path, suffix):
     path = tmp_path / f"mug{suffix}"
     save_mesh(lathe([(0, 0), (0.03, 0), (0.03, 0.05), (0, 0.05)]), path)
-    tool = make_tool("mug", load_mesh(path))
+    tool = make_tool("mug", read_mesh(path).mesh)
     assert tool.signed_distance(np.array([[0.0, 0.0, 0.025]]))[0] == pytest.approx(-0.025, abs=1.5e-3)
 
 
 def test_bad_meshes_are_named(tmp_path):
     with pytest.raises(ToolMeshError, match="no such mesh"):
-        load_mesh(tmp_path / "missing.obj")
+        read_mesh(tmp_path / "missing.obj")
     with pytest.raises(ToolMeshError, match="unsupported mesh format"):
-        load_mesh(tmp_path / "tool.fbx")
+        read_mesh(tmp_path / "tool.fbx")
     open_box = box((0.1, 0.1, 0.1))
-    open_box = TriMesh(open_box.vertices, open_box.triangles[2:])  # two cap triangles missing
-    with pytest.raises(ToolMeshError, match="not closed"):
-        make_tool("leaky", open_box)
+    open_box = TriMesh(open_box.vertices, open_box.triangles[2:])  # two cap triangles missing: still solid
+    assert make_tool("leaky", open_box).signed_distance(np.zeros((1, 3)))[0] < -0.04
 
 
 @pytest.mark.parametrize("task", TASKS)
@@ -128,18 +128,19 @@ def test_roll_goal_keeps_the_volume_and_cut_goal_moves_one_piece():
     assert 0.05 < moved.mean() < 0.5
 
 
-def test_random_initial_pose_rotates_about_random_axes():
+def test_random_initial_pose_parks_the_tool_anywhere_above_the_dough():
     angles = []
     for seed in range(40):
         plain = sample_task("cut", seed, 256)
-        rotated = sample_task("cut", seed, 256, random_initial_pose=True)
-        assert np.allclose(plain.initial_tool_pose[:3], rotated.initial_tool_pose[:3])
-        assert np.allclose(plain.reset_pose, rotated.reset_pose)
-        delta = (
-            Rotation.from_quat(rotated.initial_tool_pose[3:]) * Rotation.from_quat(plain.initial_tool_pose[3:]).inv()
-        )
-        angles.append(delta.magnitude())
-    assert max(angles) > 2.0 and min(angles) < 1.5  # spread over [0, pi] (angles above pi wrap around)
+        parked = sample_task("cut", seed, 256, random_initial_pose=True)
+        np.testing.assert_array_equal(plain.particles, parked.particles)  # the same configuration...
+        np.testing.assert_array_equal(plain.reset_pose, parked.reset_pose)  # ...and the same reset pose
+        top = parked.dough_size_m[2]
+        assert top + 0.12 <= parked.initial_tool_pose[2] <= top + 0.15
+        assert np.abs(parked.initial_tool_pose[:2] - parked.dough_centre_m[:2]).max() <= 0.05
+        to_reset = Rotation.from_quat(parked.initial_tool_pose[3:]) * Rotation.from_quat(parked.reset_pose[3:]).inv()
+        angles.append(to_reset.magnitude())
+    assert max(angles) > 2.5 and min(angles) < 1.0  # orientations unrelated to the reset pose
 
 
 def test_unknown_task():
@@ -178,4 +179,6 @@ def test_committed_tool_library_matches_the_generator():
     assert [e["name"] for e in manifest["tools"]] == [spec.name for spec in LIBRARY]
     for entry, spec in zip(manifest["tools"], LIBRARY, strict=True):
         assert entry["params"] == spec.params and entry["family"] == spec.family
-        assert np.allclose(load_mesh(folder / entry["mesh"]).vertices.max(0), spec.mesh().vertices.max(0), atol=1e-6)
+        assert np.allclose(
+            read_mesh(folder / entry["mesh"]).mesh.vertices.max(0), spec.mesh().vertices.max(0), atol=1e-6
+        )

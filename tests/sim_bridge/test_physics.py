@@ -9,7 +9,8 @@ from toolgen_common import TASKS
 from toolgen_sim_bridge.config import sim_config
 from toolgen_sim_bridge.env import ActionLimitError, SceneError, SimulationDivergedError
 from toolgen_sim_bridge.library import LIBRARY, load_library_tool
-from toolgen_sim_bridge.rollout import SETTLE_STEPS, chamfer_scores
+from toolgen_sim_bridge.plan_execution import SETTLE_STEPS
+from toolgen_sim_bridge.rollout import chamfer_scores
 from toolgen_sim_bridge.tasks import sample_task, scripted_actions
 
 CONFIG = sim_config("cpu")

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from toolgen_sim_bridge.plan_execution import dough_frame, pose7_to_matrix
 from toolgen_sim_bridge.tools import lathe, save_mesh
 
 
@@ -30,6 +31,18 @@ def test_scripted_rollout_prints_the_metric_and_renders(tmp_path):
     saved = np.load(tmp_path / "cut.npz")
     assert saved["frames"].shape[0] == 51 and saved["tool_poses"].shape == (51, 7)
 
+    # The same motion as a plan of tool poses in the dough frame, with the tool parked at a random pose first:
+    # another initial pose, the same reset pose (teleported), the same result.
+    dough = dough_frame(saved["frames"][0])
+    np.save(tmp_path / "plan.npy", np.stack([np.linalg.inv(dough) @ pose7_to_matrix(p) for p in saved["tool_poses"]]))
+    result = toolgen("sim", "rollout", "--task", "cut", "--poses", str(tmp_path / "plan.npy"), "--random-initial-pose")
+    assert result.returncode == 0, result.stderr
+    replanned = json.loads(result.stdout)
+    assert not np.allclose(replanned["initial_tool_pose"], summary["initial_tool_pose"], atol=1e-3)
+    np.testing.assert_allclose(replanned["reset_pose"], summary["reset_pose"], atol=1e-5)
+    assert replanned["plan"]["sim_steps"] == 50 and replanned["plan"]["max_tracking_error_mm"] < 0.01
+    assert abs(replanned["normalized_chamfer_decrease"] - summary["normalized_chamfer_decrease"]) < 1e-3
+
 
 def test_user_mesh_and_actions_file(tmp_path):
     mesh = tmp_path / "dowel.stl"
@@ -48,7 +61,8 @@ def test_user_mesh_and_actions_file(tmp_path):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--task", "roll"], "exactly one of --actions FILE and --scripted"),
+        (["--task", "roll"], "exactly one of --actions FILE, --poses FILE and --scripted"),
+        (["--task", "roll", "--poses", "missing.json"], "poses file missing.json does not exist"),
         (["--task", "roll", "--actions", "missing.npy"], "no such actions file"),
         (["--task", "roll", "--scripted", "--tool", "spork"], "unknown tool 'spork'"),
         (["--task", "roll", "--scripted", "--tool-mesh", "missing.obj"], "no such mesh file"),
