@@ -81,10 +81,11 @@ def simulate_scripted_roll(out: Path) -> dict:
     from toolgen_sim_bridge.render import VIEW_ELEVATION_DEG, render_summary, tool_cloud_world
     from toolgen_sim_bridge.rollout import run_rollout
     from toolgen_sim_bridge.runtime import init_taichi
+    from toolgen_sim_bridge.tasks import task_config
 
     init_taichi("cpu")
     tool = load_library_tool("pin_plain")
-    result = run_rollout(sim_config("cpu"), "roll", tool, seed=0)
+    result = run_rollout(task_config(sim_config("cpu"), "roll"), "roll", tool, seed=0)
     clouds = [tool_cloud_world(tool.points, pose) for pose in result.tool_poses[[0, -1]]]
     render_summary(out / "sim_roll.png", result.frames[0], result.goal, result.frames[-1], *clouds,
                    title=f"roll / pin_plain  NCD {result.normalized_chamfer_decrease:.2f}",

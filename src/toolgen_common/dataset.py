@@ -1,4 +1,4 @@
-"""The demonstration dataset's on-disk schema (version 1) and its validating loader: numpy only.
+"""The demonstration dataset's on-disk schema (version 2) and its validating loader: numpy only.
 
 The simulator writes it (toolgen_sim_bridge.demo_generation); the models read it.
 
@@ -6,19 +6,22 @@ Layout of a dataset folder:
   manifest.json           schema version, profile, versions, per-demo entries (file, task, index, seed, split)
   <task>/<task>_NNNN.npz  one demo (fields below, all float32 unless noted)
 
-Demo fields (schema 1; world frame, metres, quaternions x y z w; poses and actions float64):
-  schema_version () int   task, tool, goal_source, profile () str   index, seed () int
+Demo fields (schema 2; world frame, metres, quaternions x y z w; poses and actions float64):
+  schema_version () int   task, tool, goal_source, profile () str   index, seed, n_particles () int
   dough_initial (P, 3)    P^o: P tracked particles of the settled dough at the reset (P = 1000)
-  goal (P, 3)             P^g: the goal cloud (hindsight: the same particles at the end of the demo)
+  goal (P, 3)             P^g: goal_source "geometric" (Roll, Cut: the task's sampled target shape) or
+                          "scripted" (scoops: the same particles at the end of the scripted skill)
   dough_steps (H+1, P, 3) the tracked particles after every step (for baselines that need states)
   tool_points (M, 3)      the canonical tool cloud, tool frame (M = 1000)
-  tool_initial_pose (7,)  where the tool rests before acting (the planner's "current tool pose")
+  tool_initial_pose (7,)  where the tool is parked before acting: a random pose above the table (what a
+                          policy sees is tool_points placed there)
   reset_pose (7,)         T_0, the pose the tool is put at before step 1
   actions (H, 6)          T_1..T_H as per-step deltas: world translation [m] + rotation vector [rad]
   tool_poses (H+1, 7)     the absolute tool poses X_0..X_H (X_0 = T_0)
-  normalized_chamfer_decrease ()  of the demo toward its goal (1 for hindsight goals, by construction)
+  normalized_chamfer_decrease ()  of the demo toward its goal (1 for "scripted" goals, by construction)
   min_tool_distance_m ()  closest approach of the tool surface to the dough over the demo (contact check)
   versions () str         JSON: toolgen, taichi, numpy, schema
+Version 1 (hindsight goals, the tool parked in its reset orientation) is refused: regenerate with `make demos`.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ import numpy as np
 
 from toolgen_common import HORIZON, TASKS
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 TRACKED_POINTS = 1000
 TEST_SHARE = 0.1
 
@@ -57,7 +60,7 @@ FIELDS = {
 # Actions and poses keep float64: a replay from float32-rounded actions drifts (up to 0.2 mm in a scoop).
 FLOAT64 = {"tool_initial_pose": np.float64, "reset_pose": np.float64, "actions": np.float64, "tool_poses": np.float64}
 STRINGS = ("task", "tool", "goal_source", "profile", "versions")
-INTEGERS = ("schema_version", "index", "seed")
+INTEGERS = ("schema_version", "index", "seed", "n_particles")
 
 
 @dataclass(frozen=True)
@@ -66,6 +69,7 @@ class Demo:
     tool: str
     index: int
     seed: int
+    n_particles: int  # of the simulation (the demo tracks TRACKED_POINTS of them)
     goal_source: str
     profile: str
     versions: str
@@ -94,6 +98,7 @@ def save_demo(path: Path, demo: Demo) -> None:
         "schema_version": np.asarray(SCHEMA_VERSION),
         "index": np.asarray(demo.index),
         "seed": np.asarray(demo.seed),
+        "n_particles": np.asarray(demo.n_particles),
     }
     tmp = path.with_suffix(".tmp.npz")
     np.savez_compressed(tmp, **arrays)
@@ -129,6 +134,7 @@ def load_demo(path: str | Path) -> Demo:
     fields["min_tool_distance_m"] = float(fields["min_tool_distance_m"])
     return Demo(
         task=task, tool=str(data["tool"]), index=int(data["index"]), seed=int(data["seed"]),
+        n_particles=int(data["n_particles"]),
         goal_source=str(data["goal_source"]), profile=str(data["profile"]), versions=str(data["versions"]), **fields,
     )  # fmt: skip
 

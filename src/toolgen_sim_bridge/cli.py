@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import sys
 
 from toolgen_common import TASKS
 from toolgen_common.cli_support import EXIT_FAILURE, EXIT_OK, add_benchmark, add_task_argument
@@ -17,6 +18,7 @@ def _cmd_sim_rollout(args) -> int:
     from toolgen_sim_bridge.config import sim_config
     from toolgen_sim_bridge.rollout import load_actions, load_tool, run_rollout
     from toolgen_sim_bridge.runtime import init_taichi
+    from toolgen_sim_bridge.tasks import task_config
 
     if sum([args.actions is not None, args.scripted, args.poses is not None]) != 1:
         raise ValueError("give exactly one of --actions FILE, --poses FILE and --scripted")
@@ -25,8 +27,10 @@ def _cmd_sim_rollout(args) -> int:
         from toolgen_sim_bridge.library import training_tool
 
         tool_name = training_tool(args.task).name
-    config = sim_config(args.profile)
-    tool = load_tool(tool_name, args.tool_mesh, friction=args.friction, resolution=config.sdf_resolution)
+    config = sim_config(args.profile, n_particles=args.particles) if args.particles else None
+    config = config or task_config(sim_config(args.profile), args.task)
+    tool = load_tool(tool_name, args.tool_mesh, friction=args.friction, resolution=config.sdf_resolution,
+                     scale=args.scale, longest_side_m=args.longest_side, library=args.library)  # fmt: skip
     actions = load_actions(args.actions) if args.actions else None
     plan = load_tool_poses(args.poses) if args.poses else None
     init_taichi(args.arch)
@@ -70,11 +74,30 @@ def _cmd_sim_tools(args) -> int:
     return EXIT_OK
 
 
+def _cmd_tools_import(args) -> int:
+    from toolgen_sim_bridge.user_tools import import_tool
+
+    report = import_tool(args.mesh, args.name, args.tasks, friction=args.friction, scale=args.scale,
+                         longest_side_m=args.longest_side, library=args.library)  # fmt: skip
+    for warning in report["warnings"]:
+        print(f"toolgen tools import: warning: {warning}", file=sys.stderr)
+    print(json.dumps(report, indent=2))
+    return EXIT_OK
+
+
+def _cmd_tools_list(args) -> int:
+    from toolgen_sim_bridge.user_tools import list_tools
+
+    print(json.dumps(list_tools(args.library), indent=2))
+    return EXIT_OK
+
+
 def _cmd_demos_generate(args) -> int:
     from toolgen_sim_bridge.demo_generation import generate
 
     report = generate(args.out, args.per_task, args.tasks or TASKS, workers=args.workers, ray_address=args.ray_address,
-                      profile=args.profile, base_seed=args.seed, refine_iters=args.refine_iters)  # fmt: skip
+                      profile=args.profile, base_seed=args.seed, refine_iters=args.refine_iters,
+                      n_particles=args.particles)  # fmt: skip
     print(json.dumps(report, indent=2))
     return EXIT_OK
 
@@ -101,6 +124,26 @@ def _bench_sim(args) -> dict:
     return run()
 
 
+def add_library_argument(parser) -> None:
+    parser.add_argument("--library", metavar="DIR", help="user tool library (default: $TOOLGEN_TOOL_LIBRARY or "
+                        "~/.toolgen/tools)")  # fmt: skip
+
+
+def add_tool_mesh_arguments(parser) -> None:
+    """--tool-mesh and its import options, the same wherever a command takes a tool."""
+    parser.add_argument("--tool-mesh", help="your own tool mesh (.obj .ply .stl .glb .gltf .off); its origin and axes "
+                        "are the tool frame")  # fmt: skip
+    units_arguments(parser)
+    parser.add_argument("--friction", type=float, default=0.0, help="tool friction for --tool-mesh")
+    add_library_argument(parser)
+
+
+def units_arguments(parser) -> None:
+    units = parser.add_mutually_exclusive_group()
+    units.add_argument("--scale", type=float, help="multiply the mesh's coordinates (0.001 for millimetres)")
+    units.add_argument("--longest-side", type=float, metavar="M", help="scale the mesh to this longest side [m]")
+
+
 def register(commands, bench) -> None:
     sim = commands.add_parser("sim", help="the dough simulator")
     sim_commands = sim.add_subparsers(dest="sim_command", required=True)
@@ -108,8 +151,7 @@ def register(commands, bench) -> None:
                                 "Chamfer decrease)")  # fmt: skip
     add_task_argument(p)
     p.add_argument("--tool", help="library tool name (default: the task's training tool)")
-    p.add_argument("--tool-mesh", help="your own tool mesh (.obj/.ply/.stl, metres, origin at the working point)")
-    p.add_argument("--friction", type=float, default=0.0, help="tool friction for --tool-mesh")
+    add_tool_mesh_arguments(p)
     p.add_argument("--actions", help="(50, 6) actions [dx dy dz m, rx ry rz rad] per step (.npy, .txt, .csv)")
     p.add_argument("--scripted", action="store_true", help="use the task's scripted skill")
     p.add_argument(
@@ -123,6 +165,7 @@ def register(commands, bench) -> None:
     p.add_argument("--random-initial-pose", action="store_true",
                    help="park the tool at a random pose above the table before the episode")  # fmt: skip
     p.add_argument("--profile", choices=PROFILES, default=PROFILES[0])
+    p.add_argument("--particles", type=int, default=0, help="override the task's particle count (0: >= 2.4 per cell)")
     p.add_argument("--arch", choices=ARCHS, default=ARCHS[0])
     p.add_argument("--render", metavar="GIF", help="animated GIF of the rollout")
     p.add_argument("--png", help="PNG with the start, the goal and the end")
@@ -132,6 +175,20 @@ def register(commands, bench) -> None:
     p.add_argument("--out", required=True)
     p.add_argument("--format", choices=[".obj", ".ply", ".stl"], default=".obj")
     p.set_defaults(func=_cmd_sim_tools)
+
+    tools = commands.add_parser("tools", help="tool libraries: import your own meshes")
+    tools_commands = tools.add_subparsers(dest="tools_command", required=True)
+    p = tools_commands.add_parser("import", help="check a mesh as the simulator uses it and add it to a user library")
+    p.add_argument("mesh", help="the mesh file (.obj .ply .stl .glb .gltf .off); its origin and axes are kept")
+    p.add_argument("--name", required=True, help="the tool's name (letters, digits, _ or -)")
+    p.add_argument("--tasks", nargs="+", choices=TASKS, required=True, help="tasks it is meant for")
+    p.add_argument("--friction", type=float, default=0.0, help="Coulomb friction with the dough")
+    units_arguments(p)
+    add_library_argument(p)
+    p.set_defaults(func=_cmd_tools_import)
+    p = tools_commands.add_parser("list", help="built-in and user tools with their tasks")
+    add_library_argument(p)
+    p.set_defaults(func=_cmd_tools_list)
 
     demos = commands.add_parser("demos", help="demonstration datasets")
     demos_commands = demos.add_subparsers(dest="demos_command", required=True)
@@ -148,6 +205,8 @@ def register(commands, bench) -> None:
     p.add_argument("--profile", choices=PROFILES, default=PROFILES[0])
     p.add_argument("--seed", type=int, default=0, help="demo i uses seed + i")
     p.add_argument("--refine-iters", type=int, default=0, help="TrajOpt iterations toward the sampled goal (roll, cut)")
+    p.add_argument("--particles", type=int, default=0,
+                   help="particles per simulation (default 0: each task's count, >= 2.4 per grid cell)")  # fmt: skip
     p.set_defaults(func=_cmd_demos_generate)
     p = demos_commands.add_parser("check", help="validate, replay a sample, flag degenerate demos, write check.json "
                                   "+ PNG")  # fmt: skip
@@ -160,7 +219,7 @@ def register(commands, bench) -> None:
     add_task_argument(p)
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--iterations", type=int, default=20)
-    p.add_argument("--particles", type=int, default=0, help="override the cpu profile's particle count")
+    p.add_argument("--particles", type=int, default=0, help="override the task's particle count")
     p.add_argument("--out", help="write the JSON report here too")
     p.set_defaults(func=_cmd_demos_oracle)
 

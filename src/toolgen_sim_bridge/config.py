@@ -148,7 +148,8 @@ class SimConfig:
 
 
 _PROFILES = {
-    # 64^3 over 32 cm: 5 mm cells, about 4 particles per cell in a 10 cm dough.
+    # 64^3 over 32 cm: 5 mm cells. n_particles is the task-free default; `tasks.task_config` sizes it per task so
+    # that every dough has at least 2.4 particles per cell (8192 give a 10 cm cube 1.0).
     "cpu": dict(grid_size=64, domain_size_m=0.32, n_particles=8192, substeps_per_step=32, substep_dt_s=3.4e-4),
     # The release's scale: 128^3 over its 0.5 m world (3.9 mm cells), 30k particles, 39 substeps.
     "paper": dict(grid_size=128, domain_size_m=0.5, n_particles=30000, substeps_per_step=39, substep_dt_s=2.77e-4),

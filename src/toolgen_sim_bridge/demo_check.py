@@ -23,7 +23,7 @@ def replay(demo: Demo) -> np.ndarray:
     from toolgen_sim_bridge.rollout import simulate
     from toolgen_sim_bridge.tasks import sample_task
 
-    sim, config = worker_sim(demo.profile, None)
+    sim, config = worker_sim(demo.profile, demo.task, None, demo.n_particles)
     instance = sample_task(demo.task, demo.seed, config.n_particles)
     tool = load_library_tool(demo.tool, resolution=config.sdf_resolution)
     frames, _ = simulate(sim, instance, tool, demo.actions)

@@ -35,6 +35,7 @@ class DemoJob:
     seed: int
     profile: str
     refine_iters: int = 0
+    n_particles: int = 0  # 0: the task's count (tasks.particles_for)
 
 
 def versions() -> str:
@@ -58,30 +59,36 @@ def min_tool_distance(tool, poses: np.ndarray, frames: np.ndarray) -> float:
 _WORKER_STATE: dict = {}
 
 
-def worker_sim(profile: str, threads: int | None):
-    """One DoughSim per process (Taichi initialises once per process)."""
-    if "sim" not in _WORKER_STATE:
+def worker_sim(profile: str, task: str, threads: int | None, n_particles: int = 0):
+    """One DoughSim per task and process (Taichi initialises once per process; kernels are sized per task).
+    n_particles 0: the task's count."""
+    key = (profile, task, n_particles)
+    if key not in _WORKER_STATE:
         from toolgen_sim_bridge.config import sim_config
         from toolgen_sim_bridge.env import DoughSim
         from toolgen_sim_bridge.runtime import init_taichi
+        from toolgen_sim_bridge.tasks import task_config
 
         init_taichi("cpu", cpu_threads=threads)
-        config = sim_config(profile)
-        _WORKER_STATE.update(sim=DoughSim(config, 1), config=config)
-    return _WORKER_STATE["sim"], _WORKER_STATE["config"]
+        config = task_config(sim_config(profile), task)
+        if n_particles:
+            config = sim_config(profile, n_particles=n_particles)
+        _WORKER_STATE[key] = (DoughSim(config, 1), config)
+    return _WORKER_STATE[key]
 
 
 def make_demo(job: DemoJob, threads: int | None = None) -> Demo:
-    """Initial configuration -> scripted skill (optionally refined toward the task's geometric goal) -> rollout."""
+    """A configuration with the tool parked at a random pose -> the scripted skill (optionally refined toward the
+    task's geometric goal) -> its rollout. Goals as the evaluation draws them: the task's geometric goal for Roll
+    and Cut, the scripted skill's result for the scoops."""
     from toolgen_sim_bridge.library import load_library_tool
     from toolgen_sim_bridge.rollout import chamfer_scores, simulate
     from toolgen_sim_bridge.tasks import sample_task, scripted_actions
 
-    sim, config = worker_sim(job.profile, threads)
-    instance = sample_task(job.task, job.seed, config.n_particles)
+    sim, config = worker_sim(job.profile, job.task, threads, job.n_particles)
+    instance = sample_task(job.task, job.seed, config.n_particles, random_initial_pose=True)
     tool = load_library_tool(instance.tool_name, resolution=config.sdf_resolution)
     actions = scripted_actions(instance, HORIZON, config.max_step_translation_m)
-    goal_source = "hindsight"
     if job.refine_iters > 0 and instance.goal is not None:
         from toolgen_sim_bridge.config import TrajOptConfig
         from toolgen_sim_bridge.trajopt import optimise_actions
@@ -89,22 +96,18 @@ def make_demo(job: DemoJob, threads: int | None = None) -> Demo:
         actions = optimise_actions(
             config, instance, tool, instance.goal, actions, TrajOptConfig(iterations=job.refine_iters)
         ).actions
-        goal_source = "sampled"
     frames, poses = simulate(sim, instance, tool, actions)
+    goal_all, goal_source = (instance.goal, "geometric") if instance.goal is not None else (frames[-1], "scripted")
     tracked = np.random.default_rng(job.seed).choice(config.n_particles, TRACKED_POINTS, replace=False)
     steps = frames[:, tracked]
-    if goal_source == "hindsight":
-        goal = steps[-1]
-        ncd = chamfer_scores(frames[0], frames[-1], frames[-1])[0]
-    else:
-        goal_all = instance.goal
-        goal = goal_all[tracked]
-        ncd = chamfer_scores(frames[0], frames[-1], goal_all)[0]
+    ncd = chamfer_scores(frames[0], frames[-1], goal_all)[0]
     return Demo(
-        task=job.task, tool=tool.name, index=job.index, seed=job.seed, goal_source=goal_source, profile=job.profile,
-        versions=versions(), dough_initial=steps[0], goal=goal, dough_steps=steps, tool_points=tool.points,
-        tool_initial_pose=instance.initial_tool_pose, reset_pose=instance.reset_pose, actions=actions,
-        tool_poses=poses, normalized_chamfer_decrease=ncd, min_tool_distance_m=min_tool_distance(tool, poses, steps),
+        task=job.task, tool=tool.name, index=job.index, seed=job.seed, n_particles=config.n_particles,
+        goal_source=goal_source, profile=job.profile,
+        versions=versions(), dough_initial=steps[0], goal=goal_all[tracked], dough_steps=steps,
+        tool_points=tool.points, tool_initial_pose=instance.initial_tool_pose, reset_pose=instance.reset_pose,
+        actions=actions, tool_poses=poses, normalized_chamfer_decrease=ncd,
+        min_tool_distance_m=min_tool_distance(tool, poses, steps),
     )  # fmt: skip
 
 
@@ -113,8 +116,10 @@ def _run_job(job: DemoJob, out: str, threads: int | None) -> str:
     return job.task
 
 
-def plan_jobs(per_task: int, tasks: Iterable[str], profile: str, base_seed: int, refine_iters: int) -> list[DemoJob]:
-    return [DemoJob(t, i, base_seed + i, profile, refine_iters) for t in tasks for i in range(per_task)]
+def plan_jobs(
+    per_task: int, tasks: Iterable[str], profile: str, base_seed: int, refine_iters: int, n_particles: int = 0
+) -> list[DemoJob]:
+    return [DemoJob(t, i, base_seed + i, profile, refine_iters, n_particles) for t in tasks for i in range(per_task)]
 
 
 def generate(
@@ -126,12 +131,13 @@ def generate(
     profile: str = "cpu",
     base_seed: int = 0,
     refine_iters: int = 0,
+    n_particles: int = 0,
     progress: Callable[[int, str], Progress] = Progress,
 ) -> dict:
     """Generate (or finish generating) a dataset; demos whose file exists and loads are skipped."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    jobs = plan_jobs(per_task, tuple(tasks), profile, base_seed, refine_iters)
+    jobs = plan_jobs(per_task, tuple(tasks), profile, base_seed, refine_iters, n_particles)
     todo = []
     for job in jobs:
         try:
@@ -151,7 +157,7 @@ def generate(
                 bar.advance(f"{job.task} {job.index}")
     elapsed = time.perf_counter() - started
     write_manifest(out, [(j.task, j.index, j.seed) for j in jobs], profile=profile, base_seed=base_seed,
-                   refine_iters=refine_iters)  # fmt: skip
+                   refine_iters=refine_iters, n_particles=n_particles or "per task")  # fmt: skip
     return {"generated": len(todo), "skipped": len(jobs) - len(todo), "total": len(jobs), "wall_s": elapsed,
             "demos_per_hour": len(todo) / elapsed * 3600 if todo and elapsed > 0 else None}  # fmt: skip
 

@@ -1,18 +1,38 @@
-"""The procedural tool library: families with parameters, one training tool per task and novel tools.
+"""The tool library: procedural families, one training tool per task, novel tools that test generalisation, and
+user libraries of imported meshes.
 
-`toolgen sim tools --out DIR` writes every tool as a mesh plus `manifest.json`; `load_library_tool(name)`
-builds a tool from its parameters (the same mesh, regenerated exactly). Dimensions are metres.
+Training tools live in the canonical frame the tasks' scripted skills assume (working point at the origin: a pin's
+centre, a blade's centre, a bowl's centre). Novel tools span 0.5-2x their task's training tool in working size
+(`WORKING_SIZE`), most have handles, some come from another family, and their meshes are in a "modeller frame" (a
+fixed per-tool rotation with the origin at a bounding-box corner), as a downloaded mesh would be; evaluation
+also puts them in a seeded random frame (`in_random_frame`), so a policy cannot rely on any tool's frame.
+
+`toolgen sim tools --out DIR` writes every tool as a mesh plus `manifest.json`; a user library (`toolgen tools
+import`) is a folder of that format. Dimensions are metres.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import zlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
-from toolgen_sim_bridge.tools import Tool, TriMesh, box, extrude, lathe, make_tool, rotation_about, save_mesh
+from toolgen_sim_bridge.tools import (
+    Tool,
+    ToolMeshError,
+    TriMesh,
+    box,
+    extrude,
+    lathe,
+    make_tool,
+    rotation_about,
+    save_mesh,
+)
 
 
 def rolling_pin(length=0.24, radius=0.025, end_radius=None, handle_length=0.0, handle_radius=0.012) -> TriMesh:
@@ -74,10 +94,17 @@ def scraper(width=0.12, height=0.08, thickness=0.002, grip_height=0.025) -> TriM
     return TriMesh.concat(plate, grip)
 
 
-def cup(radius=0.035, height=0.07, wall=0.003) -> TriMesh:
-    """An open cylinder cup standing on its base; origin at the centre of its volume, opening towards +z."""
+def cup(radius=0.035, height=0.07, wall=0.003, handle=False) -> TriMesh:
+    """An open cylinder cup standing on its base; origin at the centre of its volume, opening towards +z;
+    `handle`: a mug's C-shaped handle on the +x side."""
     profile = [(0.0, 0.0), (radius, 0.0), (radius, height), (radius - wall, height), (radius - wall, wall), (0.0, wall)]
     mesh = lathe(profile, 48)
+    if handle:
+        reach, grip = 0.025, 0.01
+        top = box((reach + 0.004, grip, 0.008), (radius + reach / 2, 0.0, 0.8 * height))
+        bottom = box((reach + 0.004, grip, 0.008), (radius + reach / 2, 0.0, 0.2 * height))
+        side = box((0.008, grip, 0.6 * height + 0.008), (radius + reach, 0.0, 0.5 * height))
+        mesh = TriMesh.concat(mesh, top, bottom, side)
     return TriMesh(mesh.vertices - [0.0, 0.0, height / 2], mesh.triangles)
 
 
@@ -90,6 +117,15 @@ FAMILIES = {
     "cup": cup,
 }
 FRICTION = {"rolling_pin": 0.0, "knife": 0.0, "bowl": 5.0, "spatula": 2.0, "scraper": 0.5, "cup": 5.0}
+# The dimension that does the work, per family [m]: what novel tools scale against their task's training tool.
+WORKING_SIZE = {
+    "rolling_pin": lambda p: 2 * p.get("radius", 0.025),  # diameter
+    "knife": lambda p: p.get("blade_height", 0.05),  # how deep it cuts
+    "bowl": lambda p: 2 * p.get("radius", 0.03),  # bowl diameter
+    "spatula": lambda p: p.get("blade_width", 0.07),
+    "scraper": lambda p: p.get("height", 0.08),
+    "cup": lambda p: 2 * p.get("radius", 0.035),
+}
 
 
 @dataclass(frozen=True)
@@ -100,8 +136,39 @@ class ToolSpec:
     training_for: tuple[str, ...] = ()  # tasks it provides demonstrations for (one training tool per task)
     novel_for: tuple[str, ...] = ()  # tasks it is an unseen test tool for
 
-    def mesh(self) -> TriMesh:
+    @property
+    def working_size_m(self) -> float:
+        return float(WORKING_SIZE[self.family](self.params))
+
+    def canonical_mesh(self) -> TriMesh:
         return FAMILIES[self.family](**self.params)
+
+    def mesh(self) -> TriMesh:
+        """Training tools in the canonical frame; novel tools in their modeller frame."""
+        mesh = self.canonical_mesh()
+        return mesh if self.training_for else mesh.transformed(*modeller_frame(self.name, mesh))
+
+
+def modeller_frame(name: str, mesh: TriMesh) -> tuple[np.ndarray, np.ndarray]:
+    """(rotation, translation) of a fixed per-tool frame: a rotation seeded by the name, then the origin moved to
+    the rotated mesh's lowest bounding-box corner."""
+    rotation = Rotation.random(random_state=zlib.crc32(name.encode())).as_matrix()
+    corner = (mesh.vertices @ rotation.T).min(0)
+    return rotation, -corner
+
+
+def in_random_frame(tool_mesh: TriMesh, seed: int, shift_m: float = 0.05) -> tuple[TriMesh, np.ndarray]:
+    """The mesh expressed in a seeded random frame: uniformly random rotation, origin shifted up to `shift_m`.
+    Returns the mesh and new_T_old (4, 4): tool poses convert as world_T_new = world_T_old @ inv(new_T_old)."""
+    rng = np.random.default_rng([seed, 7])
+    transform = np.eye(4)
+    transform[:3, :3] = Rotation.random(random_state=rng).as_matrix()
+    transform[:3, 3] = rng.uniform(-shift_m, shift_m, 3)
+    return tool_mesh.transformed(transform[:3, :3], transform[:3, 3]), transform
+
+
+def pins(name, length, radius, **extra):
+    return ToolSpec(name, "rolling_pin", {"length": length, "radius": radius, **extra}, novel_for=("roll",))
 
 
 LIBRARY = (
@@ -115,56 +182,66 @@ LIBRARY = (
         {"radius": 0.045, "handle_length": 0.16, "handle_angle_deg": 35.0},
         training_for=("large_scoop",),
     ),
-    # Novel rolling tools.
-    ToolSpec(
-        "pin_handled", "rolling_pin", {"length": 0.2, "radius": 0.028, "handle_length": 0.06}, novel_for=("roll",)
-    ),
-    ToolSpec("pin_french", "rolling_pin", {"length": 0.3, "radius": 0.024, "end_radius": 0.012}, novel_for=("roll",)),
-    ToolSpec("pin_thin", "rolling_pin", {"length": 0.22, "radius": 0.015}, novel_for=("roll",)),
-    ToolSpec("pin_thick_short", "rolling_pin", {"length": 0.16, "radius": 0.035}, novel_for=("roll",)),
-    ToolSpec("cup_wide", "cup", {"radius": 0.045, "height": 0.09}, novel_for=("roll", "large_scoop")),
+    # Novel rolling tools: 0.5x to 2x the training pin's diameter; a mug and a bench scraper.
+    pins("pin_slim", 0.22, 0.0125, handle_length=0.05, handle_radius=0.008),
+    pins("pin_handled", 0.2, 0.028, handle_length=0.06),
+    pins("pin_french", 0.3, 0.024, end_radius=0.012),
+    pins("pin_fat", 0.18, 0.05, handle_length=0.05, handle_radius=0.015),
+    ToolSpec("mug_wide", "cup", {"radius": 0.045, "height": 0.09, "handle": True}, novel_for=("roll", "large_scoop")),
     ToolSpec("scraper_bench", "scraper", {}, novel_for=("roll", "cut")),
-    # Novel cutting tools.
+    # Novel cutting tools: 0.5x to 2x the chef's knife's blade height; a spatula and the scraper.
+    ToolSpec(
+        "knife_paring",
+        "knife",
+        {"blade_length": 0.09, "blade_height": 0.025, "handle_length": 0.08},
+        novel_for=("cut",),
+    ),  # fmt: skip
     ToolSpec("knife_long", "knife", {"blade_length": 0.22, "blade_height": 0.04}, novel_for=("cut",)),
-    ToolSpec("knife_tall", "knife", {"blade_length": 0.12, "blade_height": 0.07}, novel_for=("cut",)),
     ToolSpec("knife_curved", "knife", {"blade_length": 0.16, "blade_height": 0.05, "curve": 0.012}, novel_for=("cut",)),
-    ToolSpec("cleaver", "knife", {"blade_length": 0.14, "blade_height": 0.08, "thickness": 0.004}, novel_for=("cut",)),
+    ToolSpec("cleaver", "knife", {"blade_length": 0.14, "blade_height": 0.1, "thickness": 0.004}, novel_for=("cut",)),
     ToolSpec("spatula_flat", "spatula", {}, novel_for=("cut", "small_scoop")),
-    # Novel scooping tools.
+    # Novel scooping tools: 0.5x to 2x the training bowl's diameter; mugs and a spatula.
+    ToolSpec("spoon_tiny", "bowl", {"radius": 0.015, "handle_length": 0.1}, novel_for=("small_scoop",)),
     ToolSpec(
         "spoon_deep",
         "bowl",
         {"radius": 0.028, "handle_length": 0.12, "handle_angle_deg": 10.0},
         novel_for=("small_scoop",),
-    ),
-    ToolSpec(
-        "spoon_shallow", "bowl", {"radius": 0.035, "depth": 0.018, "handle_length": 0.12}, novel_for=("small_scoop",)
-    ),
+    ),  # fmt: skip
     ToolSpec(
         "ladle_angled",
         "bowl",
         {"radius": 0.032, "handle_length": 0.16, "handle_angle_deg": 45.0},
         novel_for=("small_scoop",),
-    ),
-    ToolSpec("cup_small", "cup", {"radius": 0.028, "height": 0.05}, novel_for=("small_scoop",)),
+    ),  # fmt: skip
+    ToolSpec(
+        "ladle_big",
+        "bowl",
+        {"radius": 0.06, "depth": 0.045, "handle_length": 0.16, "handle_angle_deg": 30.0},
+        novel_for=("small_scoop",),
+    ),  # fmt: skip
+    ToolSpec("mug_small", "cup", {"radius": 0.028, "height": 0.05, "handle": True}, novel_for=("small_scoop",)),
+    ToolSpec("spoon_medium", "bowl", {"radius": 0.0225, "handle_length": 0.12}, novel_for=("large_scoop",)),
     ToolSpec(
         "ladle_deep",
         "bowl",
         {"radius": 0.05, "handle_length": 0.18, "handle_angle_deg": 30.0},
         novel_for=("large_scoop",),
-    ),
+    ),  # fmt: skip
     ToolSpec(
         "ladle_shallow", "bowl", {"radius": 0.05, "depth": 0.03, "handle_length": 0.16}, novel_for=("large_scoop",)
-    ),
+    ),  # fmt: skip
     ToolSpec(
-        "spoon_serving",
+        "ladle_huge",
         "bowl",
-        {"radius": 0.04, "depth": 0.028, "handle_length": 0.2, "handle_angle_deg": 15.0},
+        {"radius": 0.09, "depth": 0.05, "handle_length": 0.2, "handle_angle_deg": 25.0},
         novel_for=("large_scoop",),
-    ),
+    ),  # fmt: skip
     ToolSpec("spatula_wide", "spatula", {"blade_width": 0.1, "blade_length": 0.12}, novel_for=("large_scoop",)),
 )
 TOOLS_BY_NAME = {spec.name: spec for spec in LIBRARY}
+USER_LIBRARY_ENV = "TOOLGEN_TOOL_LIBRARY"
+DEFAULT_USER_LIBRARY = Path.home() / ".toolgen" / "tools"
 
 
 def training_tool(task: str) -> ToolSpec:
@@ -176,34 +253,67 @@ def novel_tools(task: str) -> list[ToolSpec]:
 
 
 class UnknownToolError(ValueError):
-    def __init__(self, name: str):
-        super().__init__(f"unknown tool {name!r}; the library has: {', '.join(TOOLS_BY_NAME)}")
+    def __init__(self, name: str, library: Path | None = None):
+        where = f" or the user library {library}" if library else ""
+        super().__init__(f"unknown tool {name!r}; the built-in library has: {', '.join(TOOLS_BY_NAME)}{where}")
 
 
-def load_library_tool(name: str, resolution: int = 64, n_points: int = 1000) -> Tool:
-    if name not in TOOLS_BY_NAME:
-        raise UnknownToolError(name)
-    spec = TOOLS_BY_NAME[name]
-    return make_tool(name, spec.mesh(), friction=FRICTION[spec.family], resolution=resolution, n_points=n_points)
+def user_library(path: str | Path | None = None) -> Path:
+    """The user tool library folder: `path`, else $TOOLGEN_TOOL_LIBRARY, else ~/.toolgen/tools."""
+    return Path(path or os.environ.get(USER_LIBRARY_ENV) or DEFAULT_USER_LIBRARY)
+
+
+def read_manifest(folder: Path) -> dict:
+    path = folder / "manifest.json"
+    if not path.is_file():
+        return {"version": 2, "units": "m", "tools": []}
+    manifest = json.loads(path.read_text())
+    if manifest.get("units") != "m" or not isinstance(manifest.get("tools"), list):
+        raise ToolMeshError(f"{path}: not a tool library manifest (needs units 'm' and a list of tools)")
+    return manifest
+
+
+def load_library_tool(
+    name: str,
+    resolution: int = 64,
+    n_points: int = 1000,
+    library: str | Path | None = None,
+    frame_seed: int | None = None,
+) -> Tool:
+    """A built-in tool, or one of the user library (`user_library(library)`); `frame_seed` puts it in a seeded
+    random frame (`in_random_frame`)."""
+    if name in TOOLS_BY_NAME:
+        spec = TOOLS_BY_NAME[name]
+        mesh, friction = spec.mesh(), FRICTION[spec.family]
+    else:
+        folder = user_library(library)
+        entry = next((e for e in read_manifest(folder)["tools"] if e["name"] == name), None)
+        if entry is None:
+            raise UnknownToolError(name, folder)
+        from toolgen_sim_bridge.mesh_import import read_mesh
+
+        mesh, friction = read_mesh(folder / entry["mesh"]).mesh, float(entry["friction"])
+    if frame_seed is not None:
+        mesh = in_random_frame(mesh, frame_seed)[0]
+    return make_tool(name, mesh, friction=friction, resolution=resolution, n_points=n_points)
+
+
+def library_entry(name: str, mesh: TriMesh, mesh_file: str, friction: float, **fields) -> dict:
+    extent = np.ptp(mesh.vertices, axis=0)
+    return {"name": name, "mesh": mesh_file, "friction": friction, "extent_m": np.round(extent, 4).tolist(), **fields}
 
 
 def write_library(out_dir: str | Path, suffix: str = ".obj") -> Path:
-    """Every tool as a mesh plus manifest.json (name, family, parameters, tasks, friction, mesh file)."""
+    """Every built-in tool as a mesh (novel tools in their modeller frames) plus manifest.json."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     entries = []
     for spec in LIBRARY:
         mesh = spec.mesh()
         save_mesh(mesh, out / f"{spec.name}{suffix}")
-        extent = mesh.vertices.max(0) - mesh.vertices.min(0)
-        entries.append(
-            {
-                **asdict(spec),
-                "friction": FRICTION[spec.family],
-                "mesh": f"{spec.name}{suffix}",
-                "extent_m": np.round(extent, 4).tolist(),
-            }
-        )
+        fields = {**asdict(spec), "working_size_m": round(spec.working_size_m, 4)}
+        fields.pop("name")
+        entries.append(library_entry(spec.name, mesh, f"{spec.name}{suffix}", FRICTION[spec.family], **fields))
     manifest = out / "manifest.json"
-    manifest.write_text(json.dumps({"version": 1, "units": "m", "tools": entries}, indent=2) + "\n")
+    manifest.write_text(json.dumps({"version": 2, "units": "m", "tools": entries}, indent=2) + "\n")
     return manifest

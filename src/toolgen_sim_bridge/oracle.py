@@ -24,11 +24,11 @@ def run_oracle(task: str, seeds, iterations: int, n_particles: int = 0, out: str
     from toolgen_sim_bridge.library import load_library_tool
     from toolgen_sim_bridge.rollout import chamfer_scores, simulate
     from toolgen_sim_bridge.runtime import init_taichi
-    from toolgen_sim_bridge.tasks import sample_task, scripted_actions
+    from toolgen_sim_bridge.tasks import sample_task, scripted_actions, task_config
     from toolgen_sim_bridge.trajopt import optimise_actions
 
     init_taichi("cpu")
-    config = sim_config("cpu", **({"n_particles": n_particles} if n_particles else {}))
+    config = sim_config("cpu", n_particles=n_particles) if n_particles else task_config(sim_config("cpu"), task)
     sim = DoughSim(config, 1)
     rows = []
     for seed in seeds:

@@ -110,3 +110,28 @@ def render_contact_sheet(path, rows) -> Path:
     fig.savefig(path, dpi=70)
     plt.close(fig)
     return path
+
+
+def render_tool_preview(path, points: np.ndarray, title: str = "") -> Path:
+    """Three views (oblique, top, side) of a tool's surface cloud in its own frame, with the frame's axes."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig = plt.figure(figsize=(10, 3.6))
+    centre = (points.max(0) + points.min(0)) / 2
+    half = max(float((points.max(0) - points.min(0)).max()) / 2, 0.01) * 1.1
+    length = 0.8 * half
+    for k, (elevation, azimuth, name) in enumerate(((25, -60, "oblique"), (90, -90, "top (z)"), (0, -90, "side (y)"))):
+        ax = fig.add_subplot(1, 3, k + 1, projection="3d")
+        ax.scatter(points[:, 0], points[:, 1], points[:, 2], s=1, c=TOOL, depthshade=False)
+        for axis, colour in zip(np.eye(3), ("r", "g", "b"), strict=True):  # the tool frame: x red, y green, z blue
+            ax.plot(*np.stack([np.zeros(3), axis * length], 1), c=colour, lw=2)
+        ax.set_xlim(centre[0] - half, centre[0] + half)
+        ax.set_ylim(centre[1] - half, centre[1] + half)
+        ax.set_zlim(centre[2] - half, centre[2] + half)
+        ax.set_box_aspect((1, 1, 1))
+        ax.view_init(elev=elevation, azim=azimuth)
+        ax.set_title(name, fontsize=9)
+    fig.suptitle(title, fontsize=10)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path

@@ -55,13 +55,15 @@ def load_tool(
     resolution: int = 64,
     scale: float | None = None,
     longest_side_m: float | None = None,
+    library: str | Path | None = None,
 ) -> Tool:
-    """A library tool by name, or a mesh file (any format of `mesh_import`; its own origin and axes are the tool
-    frame; `scale` or `longest_side_m` set its units). Import warnings (units) go out as ToolImportWarning."""
+    """A library tool by name (built-in, or of the user library `library`), or a mesh file (any format of
+    `mesh_import`; its own origin and axes are the tool frame; `scale` or `longest_side_m` set its units).
+    Import warnings (units) go out as ToolImportWarning."""
     if (name is None) == (mesh_path is None):
         raise ValueError("give exactly one of a library tool name and a mesh path")
     if name is not None:
-        return load_library_tool(name, resolution=resolution)
+        return load_library_tool(name, resolution=resolution, library=library)
     imported = read_mesh(mesh_path, scale=scale, longest_side_m=longest_side_m)
     for message in imported.warnings:
         warnings.warn(f"{mesh_path}: {message}", ToolImportWarning, stacklevel=2)

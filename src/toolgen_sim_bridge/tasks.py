@@ -12,12 +12,13 @@ Actions are H = 50 per-step delta poses (see `motion`), within the `cpu`/`paper`
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from toolgen_common import HORIZON, TASKS
+from toolgen_sim_bridge.config import SimConfig
 from toolgen_sim_bridge.library import TOOLS_BY_NAME, training_tool
 
 TABLE_Z = 0.0
@@ -26,6 +27,37 @@ PARKING_HEIGHT_M = 0.2  # the tool's initial pose is this high above the dough c
 # within this distance of the dough centre in x and y, in a uniformly random orientation.
 PARKING_CLEARANCE_M = (0.12, 0.15)
 PARKING_SPREAD_M = 0.05
+
+
+# Dough boxes per task: (x, y, height) ranges [m] of the samplers below.
+DOUGH_SIZES_M = {
+    "roll": ((0.09, 0.11), (0.09, 0.11), (0.045, 0.055)),
+    "cut": ((0.13, 0.15), (0.13, 0.15), (0.045, 0.055)),
+    "small_scoop": ((0.09, 0.11), (0.09, 0.11), (0.07, 0.08)),
+    "large_scoop": ((0.11, 0.13), (0.11, 0.13), (0.085, 0.095)),
+}
+MIN_PARTICLES_PER_CELL = 2.4  # every sampled dough of a task gets at least this many particles per grid cell
+
+
+def particles_for(task: str, config: SimConfig) -> int:
+    """The particle count that gives the task's largest dough MIN_PARTICLES_PER_CELL (a multiple of 256)."""
+    if task not in TASKS:
+        raise UnknownTaskError(task)
+    largest = float(np.prod([high for _, high in DOUGH_SIZES_M[task]]))
+    return int(np.ceil(MIN_PARTICLES_PER_CELL * largest / config.dx**3 / 256) * 256)
+
+
+def task_config(config: SimConfig, task: str) -> SimConfig:
+    """`config` with the task's particle count (`particles_for`): the kernels are specialised per task."""
+    return replace(config, n_particles=particles_for(task, config))
+
+
+def particles_per_cell(instance: TaskInstance, config: SimConfig) -> float:
+    return len(instance.particles) * config.dx**3 / instance.volume_m3
+
+
+def dough_size(rng: np.random.Generator, task: str) -> np.ndarray:
+    return np.array([rng.uniform(*limits) for limits in DOUGH_SIZES_M[task]])
 
 
 class UnknownTaskError(ValueError):
@@ -81,7 +113,7 @@ def sample_task(task: str, seed: int, n_particles: int, random_initial_pose: boo
 
 
 def _roll(rng, n):
-    size = np.array([rng.uniform(0.09, 0.11), rng.uniform(0.09, 0.11), rng.uniform(0.045, 0.055)])
+    size = dough_size(rng, "roll")
     centre = np.array([rng.uniform(-0.01, 0.01), rng.uniform(-0.01, 0.01), size[2] / 2])
     angle = rng.uniform(-np.pi / 4, np.pi / 4)  # stroke direction about z
     thickness = rng.uniform(0.018, 0.025)
@@ -116,7 +148,7 @@ def _roll(rng, n):
 
 
 def _cut(rng, n):
-    size = np.array([rng.uniform(0.13, 0.15), rng.uniform(0.13, 0.15), rng.uniform(0.045, 0.055)])
+    size = dough_size(rng, "cut")
     centre = np.array([rng.uniform(-0.01, 0.01), rng.uniform(-0.01, 0.01), size[2] / 2])
     heading = rng.uniform(0, 2 * np.pi)  # the cut plane's normal, pointing at the piece that moves away
     normal = np.array([np.cos(heading), np.sin(heading), 0.0])
@@ -148,10 +180,10 @@ def _cut(rng, n):
     )
 
 
-def _scoop(rng, n, tool_name, size_range, height_range, dig_range, lift_m):
-    spec = TOOLS_BY_NAME[tool_name]
-    radius = spec.params["radius"]
-    size = np.array([rng.uniform(*size_range), rng.uniform(*size_range), rng.uniform(*height_range)])
+def _scoop(rng, n, task, dig_range, lift_m):
+    tool_name = training_tool(task).name
+    radius = TOOLS_BY_NAME[tool_name].params["radius"]
+    size = dough_size(rng, task)
     centre = np.array([rng.uniform(-0.01, 0.01), rng.uniform(-0.01, 0.01), size[2] / 2])
     heading = rng.uniform(-np.pi / 6, np.pi / 6)  # direction the scoop moves in, about z
     entry = centre[:2] + rng.uniform(-0.01, 0.01, 2)
@@ -177,11 +209,11 @@ def _scoop(rng, n, tool_name, size_range, height_range, dig_range, lift_m):
 
 
 def _small_scoop(rng, n):
-    return _scoop(rng, n, training_tool("small_scoop").name, (0.09, 0.11), (0.07, 0.08), (0.025, 0.035), 0.08)
+    return _scoop(rng, n, "small_scoop", (0.025, 0.035), 0.08)
 
 
 def _large_scoop(rng, n):
-    return _scoop(rng, n, training_tool("large_scoop").name, (0.11, 0.13), (0.085, 0.095), (0.02, 0.03), 0.09)
+    return _scoop(rng, n, "large_scoop", (0.02, 0.03), 0.09)
 
 
 _SAMPLERS = {"roll": _roll, "cut": _cut, "small_scoop": _small_scoop, "large_scoop": _large_scoop}

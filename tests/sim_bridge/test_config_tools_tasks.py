@@ -13,7 +13,7 @@ from toolgen_sim_bridge.config import MaterialConfig, SimConfigError, sim_config
 from toolgen_sim_bridge.env import ActionLimitError, check_actions, clip_actions
 from toolgen_sim_bridge.library import LIBRARY, load_library_tool, novel_tools, training_tool, write_library
 from toolgen_sim_bridge.mesh_import import read_mesh
-from toolgen_sim_bridge.tasks import UnknownTaskError, sample_task, scripted_actions
+from toolgen_sim_bridge.tasks import UnknownTaskError, particles_per_cell, sample_task, scripted_actions, task_config
 from toolgen_sim_bridge.tools import ToolMeshError, TriMesh, box, lathe, make_tool, save_mesh
 
 
@@ -60,19 +60,43 @@ def test_every_library_tool_has_a_consistent_sdf_and_surface_cloud():
         assert np.abs(tool.signed_distance(tool.points)).max() < 2.5e-3, spec.name
         assert tool.sdf.min() < 0 < tool.sdf.max()
         far = tool.points.mean(0) + [0.0, 0.0, 1.0]
-        assert tool.signed_distance(far[None])[0] > 0.9
+        assert tool.signed_distance(far[None])[0] > 0.8  # 1 m above it, less the tool's own half-size
 
 
-def test_library_has_a_training_tool_and_five_novel_tools_per_task(tmp_path):
+def test_novel_tools_test_generalisation(tmp_path):
+    """Per task: at least 4 novel tools spanning 0.5-2x the training tool's working size, one of another family,
+    handles on most, meshes in a modeller's frame (not the canonical frame the scripted skills assume)."""
     for task in TASKS:
-        assert training_tool(task).training_for == (task,)
-        assert len(novel_tools(task)) >= 5
+        training = training_tool(task)
+        assert training.training_for == (task,)
+        novel = novel_tools(task)
+        ratios = [spec.working_size_m / training.working_size_m for spec in novel]
+        assert len(novel) >= 4 and min(ratios) <= 0.5 + 1e-9 and max(ratios) >= 2.0 - 1e-9, (task, ratios)
+        assert any(spec.family != training.family for spec in novel), task
+        handled = [s for s in novel if s.params.get("handle_length", 0) > 0 or s.params.get("handle")]
+        handled += [s for s in novel if s.family in ("knife", "bowl", "spatula", "scraper")]  # built with handles
+        assert len({s.name for s in handled}) >= len(novel) - 2, task
+        for spec in novel:
+            canonical, stored = spec.canonical_mesh().vertices, spec.mesh().vertices
+            assert not np.allclose(canonical, stored, atol=1e-3) and np.allclose(stored.min(0), 0.0, atol=1e-9)
     manifest = json.loads(write_library(tmp_path).read_text())
     assert len(manifest["tools"]) == len(LIBRARY)
     for entry in manifest["tools"]:
         mesh = read_mesh(tmp_path / entry["mesh"]).mesh
         assert make_tool(entry["name"], mesh).sdf.min() < 0
         assert np.allclose(mesh.vertices.max(0) - mesh.vertices.min(0), entry["extent_m"], atol=1e-3)
+
+
+def test_random_frames_move_the_tool_frame_not_the_tool():
+    from toolgen_sim_bridge.library import in_random_frame
+
+    mesh = training_tool("cut").mesh()
+    moved, new_T_old = in_random_frame(mesh, seed=4)
+    np.testing.assert_allclose(moved.vertices, mesh.vertices @ new_T_old[:3, :3].T + new_T_old[:3, 3], atol=1e-12)
+    assert not np.allclose(new_T_old[:3, :3], np.eye(3), atol=0.1)
+    assert np.allclose(in_random_frame(mesh, seed=4)[1], new_T_old) and not np.allclose(
+        in_random_frame(mesh, 5)[1], new_T_old
+    )
 
 
 @pytest.mark.parametrize("suffix", [".obj", ".ply", ".stl"])
@@ -141,6 +165,14 @@ def test_random_initial_pose_parks_the_tool_anywhere_above_the_dough():
         to_reset = Rotation.from_quat(parked.initial_tool_pose[3:]) * Rotation.from_quat(parked.reset_pose[3:]).inv()
         angles.append(to_reset.magnitude())
     assert max(angles) > 2.5 and min(angles) < 1.0  # orientations unrelated to the reset pose
+
+
+@pytest.mark.parametrize("profile", ["cpu", "paper"])
+def test_every_dough_gets_at_least_2_4_particles_per_cell(profile):
+    for task in TASKS:
+        config = task_config(sim_config(profile), task)
+        for seed in range(50):
+            assert particles_per_cell(sample_task(task, seed, config.n_particles), config) >= 2.4, (task, seed)
 
 
 def test_unknown_task():

@@ -23,6 +23,8 @@ from toolgen_common.dataset import (
     split_of,
 )
 
+SMALL = ("--particles", "2048")
+
 
 def toolgen(*args, cwd=None):
     return subprocess.run([sys.executable, "-m", "toolgen_app.cli", *args], capture_output=True, text=True,
@@ -32,7 +34,8 @@ def toolgen(*args, cwd=None):
 def fake_demo(**overrides) -> Demo:
     rng = np.random.default_rng(0)
     fields = dict(
-        task="roll", tool="pin_plain", index=3, seed=3, goal_source="hindsight", profile="cpu", versions="{}",
+        task="roll", tool="pin_plain", index=3, seed=3, n_particles=2048, goal_source="geometric", profile="cpu",
+        versions="{}",
         dough_initial=rng.random((TRACKED_POINTS, 3)), goal=rng.random((TRACKED_POINTS, 3)),
         dough_steps=rng.random((HORIZON + 1, TRACKED_POINTS, 3)), tool_points=rng.random((1000, 3)),
         tool_initial_pose=np.array([0, 0, 0.2, 0, 0, 0, 1.0]), reset_pose=np.array([0, 0, 0.1, 0, 0, 0, 1.0]),
@@ -47,7 +50,7 @@ def test_schema_round_trip(tmp_path):
     path = demo_path(tmp_path, "roll", 3)
     save_demo(path, demo)
     loaded = load_demo(path)
-    assert loaded.task == "roll" and loaded.index == 3 and loaded.goal_source == "hindsight"
+    assert loaded.task == "roll" and loaded.index == 3 and loaded.goal_source == "geometric"
     assert np.allclose(loaded.dough_steps, demo.dough_steps, atol=1e-7)
     assert np.array_equal(loaded.actions, demo.actions) and np.array_equal(loaded.tool_poses, demo.tool_poses)
     assert not list(tmp_path.rglob("*.tmp.npz"))  # written atomically
@@ -80,9 +83,9 @@ def test_split_is_ninety_ten():
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
-    """Two demos per task, cpu profile, one process."""
+    """Two demos per task, cpu profile with 2048 particles (fast), one process."""
     out = tmp_path_factory.mktemp("demos") / "ds"
-    result = toolgen("demos", "generate", "--per-task", "2", "--out", str(out))
+    result = toolgen("demos", "generate", "--per-task", "2", "--out", str(out), *SMALL)
     assert result.returncode == 0, result.stderr[-3000:]
     return out, json.loads(result.stdout), result.stderr
 
@@ -96,19 +99,24 @@ def test_tiny_generation_end_to_end(dataset):
     demos = load_dataset(out)
     assert {d.task for d in demos} == set(TASKS)
     for demo in demos:
-        assert demo.goal_source == "hindsight" and demo.normalized_chamfer_decrease == pytest.approx(1.0)
-        assert demo.min_tool_distance_m < 0.005  # the tool touched the dough
+        assert demo.n_particles == 2048 and demo.min_tool_distance_m < 0.005  # the tool touched the dough
         assert np.allclose(demo.tool_poses[0], demo.reset_pose, atol=1e-6)
-        assert np.array_equal(demo.goal, demo.dough_steps[-1]) and np.array_equal(
-            demo.dough_initial, demo.dough_steps[0]
-        )
+        assert np.array_equal(demo.dough_initial, demo.dough_steps[0])
+        # The tool was parked at a random pose, not in its reset orientation.
+        assert not np.allclose(np.abs(demo.tool_initial_pose[3:] @ demo.reset_pose[3:]), 1.0, atol=1e-3)
+        if demo.task in ("roll", "cut"):  # goals as the evaluation draws them: the task's geometric target
+            assert demo.goal_source == "geometric" and 0.1 < demo.normalized_chamfer_decrease < 1.0
+            assert not np.array_equal(demo.goal, demo.dough_steps[-1])
+        else:  # scoops: the scripted skill's result
+            assert demo.goal_source == "scripted" and demo.normalized_chamfer_decrease == pytest.approx(1.0)
+            assert np.array_equal(demo.goal, demo.dough_steps[-1])
 
 
 def test_resume_skips_finished_demos(dataset, tmp_path):
     out = tmp_path / "ds"
     shutil.copytree(dataset[0], out)
     demo_path(out, "cut", 1).unlink()
-    result = toolgen("demos", "generate", "--per-task", "2", "--out", str(out))
+    result = toolgen("demos", "generate", "--per-task", "2", "--out", str(out), *SMALL)
     assert result.returncode == 0, result.stderr[-3000:]
     report = json.loads(result.stdout)
     assert (report["generated"], report["skipped"]) == (1, 7)
@@ -124,7 +132,8 @@ def same_demos_as(dataset, out, task):
 
 def test_same_seeds_same_demos_with_two_worker_processes(dataset, tmp_path):
     out = tmp_path / "ds"
-    result = toolgen("demos", "generate", "--per-task", "2", "--tasks", "roll", "--out", str(out), "--workers", "2")
+    result = toolgen("demos", "generate", "--per-task", "2", "--tasks", "roll", "--out", str(out), "--workers", "2",
+                     *SMALL)  # fmt: skip
     assert result.returncode == 0, result.stderr[-3000:]
     same_demos_as(dataset, out, "roll")
 
@@ -133,7 +142,7 @@ def test_same_seeds_same_demos_with_two_worker_processes(dataset, tmp_path):
 def test_same_seeds_same_demos_on_a_local_ray(dataset, tmp_path):
     out = tmp_path / "ds"
     result = toolgen("demos", "generate", "--per-task", "2", "--tasks", "cut", "--out", str(out), "--workers", "2",
-                     "--ray-address", "local")  # fmt: skip
+                     "--ray-address", "local", *SMALL)  # fmt: skip
     assert result.returncode == 0, result.stderr[-3000:]
     same_demos_as(dataset, out, "cut")
 
@@ -154,8 +163,11 @@ def test_check_replays_and_flags_broken_demos(dataset, tmp_path):
     assert [e["file"] for e in report["invalid"]] == ["cut/cut_0000.npz"]
     assert "dough_steps contains NaN" in report["invalid"][0]["error"]
     assert report["flagged"][0]["file"] == "roll/roll_0001.npz" and "no contact" in report["flagged"][0]["flags"][0]
-    for task in TASKS:  # replayed hindsight demos reach their own goal
-        assert report["per_task"][task]["replay_mean_normalized_chamfer_decrease"] > 0.999
+    for task in TASKS:  # a replay scores what the demo stored (on its 1000 tracked particles, not all of them)
+        stats = report["per_task"][task]
+        replayed = next(r for r in json.loads((out / "check.json").read_text())["replays"] if r["task"] == task)
+        stored = load_demo(demo_path(out, task, replayed["index"])).normalized_chamfer_decrease
+        assert stats["replay_mean_normalized_chamfer_decrease"] == pytest.approx(stored, abs=0.05)
     check = json.loads((out / "check.json").read_text())
     assert all(r["max_drift_m"] == 0.0 for r in check["replays"])  # a replay is exact
     assert (out / "check.json").is_file() and (out / "contact_sheet.png").stat().st_size > 20_000

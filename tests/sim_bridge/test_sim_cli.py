@@ -21,7 +21,7 @@ def toolgen(*args, timeout=600):
 def test_scripted_rollout_prints_the_metric_and_renders(tmp_path):
     gif, png = tmp_path / "cut.gif", tmp_path / "cut.png"
     result = toolgen("sim", "rollout", "--task", "cut", "--scripted", "--render", str(gif), "--png", str(png),
-                     "--save", str(tmp_path / "cut.npz"))  # fmt: skip
+                     "--save", str(tmp_path / "cut.npz"), "--particles", "8192")  # fmt: skip
     assert result.returncode == 0, result.stderr
     summary = json.loads(result.stdout)
     assert summary["tool"] == "knife_chef" and summary["steps"] == 50 and summary["goal"] == "geometric"
@@ -35,7 +35,8 @@ def test_scripted_rollout_prints_the_metric_and_renders(tmp_path):
     # another initial pose, the same reset pose (teleported), the same result.
     dough = dough_frame(saved["frames"][0])
     np.save(tmp_path / "plan.npy", np.stack([np.linalg.inv(dough) @ pose7_to_matrix(p) for p in saved["tool_poses"]]))
-    result = toolgen("sim", "rollout", "--task", "cut", "--poses", str(tmp_path / "plan.npy"), "--random-initial-pose")
+    result = toolgen("sim", "rollout", "--task", "cut", "--poses", str(tmp_path / "plan.npy"), "--random-initial-pose",
+                     "--particles", "8192")  # fmt: skip
     assert result.returncode == 0, result.stderr
     replanned = json.loads(result.stdout)
     assert not np.allclose(replanned["initial_tool_pose"], summary["initial_tool_pose"], atol=1e-3)
