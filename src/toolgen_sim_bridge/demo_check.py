@@ -17,18 +17,20 @@ NO_CONTACT_M = 0.005  # a demo whose tool never came this close to the dough did
 TABLE_EDGE_M = 0.13  # tracked particles beyond this distance from the workspace centre left the table area
 
 
-def replay(demo: Demo) -> np.ndarray:
-    """Simulate the demo's actions again from its initial configuration: tracked particles (H+1, P, 3)."""
+def replay(demo: Demo) -> tuple[np.ndarray, float]:
+    """Simulate the demo's actions again from its initial configuration: its tracked particles (H+1, P, 3) and the
+    normalized Chamfer decrease over all particles toward the full goal (what the demo stored)."""
     from toolgen_sim_bridge.library import load_library_tool
-    from toolgen_sim_bridge.rollout import simulate
+    from toolgen_sim_bridge.rollout import chamfer_scores, simulate
     from toolgen_sim_bridge.tasks import sample_task
 
     sim, config = worker_sim(demo.profile, demo.task, None, demo.n_particles)
     instance = sample_task(demo.task, demo.seed, config.n_particles)
     tool = load_library_tool(demo.tool, resolution=config.sdf_resolution)
     frames, _ = simulate(sim, instance, tool, demo.actions)
+    goal = instance.goal if demo.goal_source == "geometric" else frames[-1]
     tracked = np.random.default_rng(demo.seed).choice(config.n_particles, TRACKED_POINTS, replace=False)
-    return frames[:, tracked]
+    return frames[:, tracked], chamfer_scores(frames[0], frames[-1], goal)[0]
 
 
 def flags_of(demo: Demo) -> list[str]:
@@ -47,8 +49,6 @@ def flags_of(demo: Demo) -> list[str]:
 
 def check(root: str | Path, replay_per_task: int = 2, sheet_per_task: int = 3) -> dict:
     """Validate every demo, replay a sample, flag degenerate demos; writes check.json and contact_sheet.png."""
-    from toolgen_sim_bridge.rollout import chamfer_scores
-
     root = Path(root)
     manifest = load_manifest(root)
     report: dict = {"demos": len(manifest["demos"]), "invalid": [], "flagged": [], "replays": [], "per_task": {}}
@@ -66,20 +66,22 @@ def check(root: str | Path, replay_per_task: int = 2, sheet_per_task: int = 3) -
             good[demo.task].append(demo)
     bar = Progress(sum(min(replay_per_task, len(v)) for v in good.values()), "replay")
     for task, demos in good.items():
-        scores = []
+        replayed, stored = [], []
         for demo in demos[:replay_per_task]:
-            frames = replay(demo)
-            ncd = chamfer_scores(frames[0], frames[-1], demo.goal)[0]
+            frames, ncd = replay(demo)
             drift = float(np.abs(frames[-1] - demo.dough_steps[-1]).max())
-            scores.append(ncd)
+            replayed.append(ncd)
+            stored.append(demo.normalized_chamfer_decrease)
             report["replays"].append({"task": task, "index": demo.index, "normalized_chamfer_decrease": ncd,
-                                      "max_drift_m": drift})  # fmt: skip
+                                      "stored": demo.normalized_chamfer_decrease, "max_drift_m": drift})  # fmt: skip
             bar.advance(f"{task} {demo.index}: {ncd:.3f}")
         report["per_task"][task] = {
             "valid_unflagged": len(demos),
-            "replay_mean_normalized_chamfer_decrease": float(np.mean(scores)) if scores else None,
-            "stored_mean_normalized_chamfer_decrease": float(np.mean([d.normalized_chamfer_decrease for d in demos]))
+            "mean_normalized_chamfer_decrease": float(np.mean([d.normalized_chamfer_decrease for d in demos]))
             if demos else None,
+            "replayed": len(replayed),
+            "replayed_mean_normalized_chamfer_decrease": float(np.mean(replayed)) if replayed else None,
+            "stored_mean_of_the_replayed": float(np.mean(stored)) if stored else None,
         }  # fmt: skip
     (root / "check.json").write_text(json.dumps(report, indent=1) + "\n")
     from toolgen_sim_bridge.render import render_contact_sheet

@@ -86,6 +86,8 @@ class RolloutResult:
     initial_tool_pose: np.ndarray  # (7,) where the tool was parked
     config: dict = field(default_factory=dict)
     plan: PlanExecution | None = None  # set when a plan of tool poses was executed
+    lifted_fraction: float = 0.0  # share of the dough carried by the tool at the end (scoops)
+    volume_m3: float = 0.0
 
     def summary(self) -> dict:
         return {
@@ -100,6 +102,14 @@ class RolloutResult:
             "initial_tool_pose": np.round(self.initial_tool_pose, 5).tolist(),
             "reset_pose": np.round(self.tool_poses[0], 5).tolist(),
             **({"plan": self.plan.summary()} if self.plan is not None else {}),
+            **(
+                {
+                    "lifted_fraction": round(self.lifted_fraction, 4),
+                    "lifted_volume_cm3": round(self.lifted_fraction * self.volume_m3 * 1e6, 2),
+                }
+                if "scoop" in self.task
+                else {}
+            ),  # fmt: skip
             "wall_s": round(self.wall_s, 2),
             "sim": self.config,
         }
@@ -115,6 +125,17 @@ def simulate(sim: DoughSim, instance: TaskInstance, tool: Tool, actions: np.ndar
         frames.append(sim.particles()[0])
         poses.append(sim.tool_poses()[0])
     return np.stack(frames), np.stack(poses)
+
+
+def lifted_fraction(tool: Tool, pose: np.ndarray, particles: np.ndarray, margin_m: float = 0.005) -> float:
+    """Share of the particles the tool carries: inside its bounding box (tool frame, plus `margin_m`) and more
+    than 1 cm above the table."""
+    from scipy.spatial.transform import Rotation
+
+    local = Rotation.from_quat(pose[3:]).inv().apply(particles - pose[:3])
+    lo, hi = tool.mesh.vertices.min(0) - margin_m, tool.mesh.vertices.max(0) + margin_m
+    carried = ((local >= lo) & (local <= hi)).all(axis=1) & (particles[:, 2] > 0.01)
+    return float(carried.mean())
 
 
 def chamfer_scores(start: np.ndarray, end: np.ndarray, goal: np.ndarray) -> tuple[float, float, float]:
@@ -172,4 +193,6 @@ def run_rollout(
         instance.initial_tool_pose,
         config.describe(),
         execution,
+        lifted_fraction(tool, poses[-1], frames[-1]),
+        instance.volume_m3,
     )

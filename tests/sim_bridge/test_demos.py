@@ -163,11 +163,9 @@ def test_check_replays_and_flags_broken_demos(dataset, tmp_path):
     assert [e["file"] for e in report["invalid"]] == ["cut/cut_0000.npz"]
     assert "dough_steps contains NaN" in report["invalid"][0]["error"]
     assert report["flagged"][0]["file"] == "roll/roll_0001.npz" and "no contact" in report["flagged"][0]["flags"][0]
-    for task in TASKS:  # a replay scores what the demo stored (on its 1000 tracked particles, not all of them)
+    for task in TASKS:  # a replay scores exactly what the demo stored
         stats = report["per_task"][task]
-        replayed = next(r for r in json.loads((out / "check.json").read_text())["replays"] if r["task"] == task)
-        stored = load_demo(demo_path(out, task, replayed["index"])).normalized_chamfer_decrease
-        assert stats["replay_mean_normalized_chamfer_decrease"] == pytest.approx(stored, abs=0.05)
+        assert stats["replayed_mean_normalized_chamfer_decrease"] == pytest.approx(stats["stored_mean_of_the_replayed"])
     check = json.loads((out / "check.json").read_text())
     assert all(r["max_drift_m"] == 0.0 for r in check["replays"])  # a replay is exact
     assert (out / "check.json").is_file() and (out / "contact_sheet.png").stat().st_size > 20_000

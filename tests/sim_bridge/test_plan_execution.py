@@ -83,13 +83,30 @@ def test_a_plan_aligned_to_a_scripted_demo_scores_like_the_demo(task):
     from toolgen_sim_bridge.library import load_library_tool, training_tool
     from toolgen_sim_bridge.rollout import run_rollout
     from toolgen_sim_bridge.runtime import init_taichi
+    from toolgen_sim_bridge.tasks import task_config
 
     init_taichi("cpu")
+    config = task_config(CONFIG, task)
     tool = load_library_tool(training_tool(task).name)
-    scripted = run_rollout(CONFIG, task, tool, seed=1)
+    scripted = run_rollout(config, task, tool, seed=1)
     dough = dough_frame(scripted.frames[0])
     true_plan = np.stack([np.linalg.inv(dough) @ pose7_to_matrix(p) for p in scripted.tool_poses])
     generated = np.einsum("tij,nj->tni", true_plan[:, :3, :3], tool.points) + true_plan[:, None, :3, 3]
     aligned = align_tool(tool.points, (scripted.frames[0] - dough[:3, 3])[::8], generated)
-    executed = run_rollout(CONFIG, task, tool, seed=1, plan=aligned.tool_poses, random_initial_pose=True)
+    executed = run_rollout(config, task, tool, seed=1, plan=aligned.tool_poses, random_initial_pose=True)
     assert abs(executed.normalized_chamfer_decrease - scripted.normalized_chamfer_decrease) < 0.05
+
+
+def test_the_benchmark_no_longer_leaks_the_answer():
+    """The training pin's script replayed with a novel pin in a random frame rolls nothing: a policy has to find
+    the reset pose for the tool it gets (with the same pin in its canonical frame the script scored 0.91)."""
+    from toolgen_sim_bridge.library import load_library_tool, training_tool
+    from toolgen_sim_bridge.rollout import run_rollout
+    from toolgen_sim_bridge.runtime import init_taichi
+
+    init_taichi("cpu")
+    config = sim_config("cpu", n_particles=4096)
+    training = run_rollout(config, "roll", load_library_tool(training_tool("roll").name), seed=0)
+    novel = run_rollout(config, "roll", load_library_tool("pin_handled", frame_seed=0), seed=0)
+    assert training.normalized_chamfer_decrease > 0.7
+    assert novel.normalized_chamfer_decrease < training.normalized_chamfer_decrease - 0.5
