@@ -30,7 +30,8 @@ def _cmd_sim_rollout(args) -> int:
     config = sim_config(args.profile, n_particles=args.particles) if args.particles else None
     config = config or task_config(sim_config(args.profile), args.task)
     tool = load_tool(tool_name, args.tool_mesh, friction=args.friction, resolution=config.sdf_resolution,
-                     scale=args.scale, longest_side_m=args.longest_side, library=args.library)  # fmt: skip
+                     scale=args.scale, longest_side_m=args.longest_side, library=args.library,
+                     frame_seed=args.random_frame)  # fmt: skip
     actions = load_actions(args.actions) if args.actions else None
     plan = load_tool_poses(args.poses) if args.poses else None
     init_taichi(args.arch)
@@ -162,6 +163,8 @@ def register(commands, bench) -> None:
     p.add_argument("--steps-per-waypoint", type=int, default=DEFAULT_STEPS_PER_WAYPOINT,
                    help="bounded simulator steps allowed to reach each waypoint of --poses")  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="task configuration seed")
+    p.add_argument("--random-frame", type=int, metavar="SEED",
+                   help="use the tool in a seeded random frame (rotated, origin shifted)")  # fmt: skip
     p.add_argument("--random-initial-pose", action="store_true",
                    help="park the tool at a random pose above the table before the episode")  # fmt: skip
     p.add_argument("--profile", choices=PROFILES, default=PROFILES[0])

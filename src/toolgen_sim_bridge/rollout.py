@@ -16,7 +16,7 @@ from toolgen_common import HORIZON
 from toolgen_common.geometry import normalized_chamfer_decrease, task_chamfer
 from toolgen_sim_bridge.config import SimConfig
 from toolgen_sim_bridge.env import DoughSim
-from toolgen_sim_bridge.library import load_library_tool
+from toolgen_sim_bridge.library import in_random_frame, load_library_tool
 from toolgen_sim_bridge.mesh_import import ToolImportWarning, read_mesh
 from toolgen_sim_bridge.plan_execution import DEFAULT_STEPS_PER_WAYPOINT, PlanExecution, execute_plan, settle
 from toolgen_sim_bridge.tasks import TaskInstance, sample_task, scripted_actions
@@ -56,18 +56,21 @@ def load_tool(
     scale: float | None = None,
     longest_side_m: float | None = None,
     library: str | Path | None = None,
+    frame_seed: int | None = None,
 ) -> Tool:
     """A library tool by name (built-in, or of the user library `library`), or a mesh file (any format of
     `mesh_import`; its own origin and axes are the tool frame; `scale` or `longest_side_m` set its units).
-    Import warnings (units) go out as ToolImportWarning."""
+    `frame_seed` puts the tool in a seeded random frame (`library.in_random_frame`). Import warnings (units) go
+    out as ToolImportWarning."""
     if (name is None) == (mesh_path is None):
         raise ValueError("give exactly one of a library tool name and a mesh path")
     if name is not None:
-        return load_library_tool(name, resolution=resolution, library=library)
+        return load_library_tool(name, resolution=resolution, library=library, frame_seed=frame_seed)
     imported = read_mesh(mesh_path, scale=scale, longest_side_m=longest_side_m)
     for message in imported.warnings:
         warnings.warn(f"{mesh_path}: {message}", ToolImportWarning, stacklevel=2)
-    return make_tool(Path(mesh_path).stem, imported.mesh, friction=friction, resolution=resolution)
+    mesh = imported.mesh if frame_seed is None else in_random_frame(imported.mesh, frame_seed)[0]
+    return make_tool(Path(mesh_path).stem, mesh, friction=friction, resolution=resolution)
 
 
 @dataclass

@@ -133,10 +133,12 @@ def test_bad_scenes_and_actions_are_rejected(DoughSim):
 
 
 def test_every_library_tool_collides(DoughSim):
-    """All tools in one batch: each is pushed 2 cm into a dough block; the dough must move away from it."""
+    """All tools in one batch, in their canonical frames: each is pushed 2 cm into a dough block; the dough must
+    move away from it."""
     from toolgen_sim_bridge.env import Scene
+    from toolgen_sim_bridge.tools import make_tool
 
-    tools = [load_library_tool(spec.name) for spec in LIBRARY]
+    tools = [make_tool(spec.name, spec.canonical_mesh()) for spec in LIBRARY]
     instance = sample_task("cut", 0, CONFIG.n_particles)
     scenes = []
     for tool in tools:
