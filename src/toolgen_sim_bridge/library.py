@@ -167,8 +167,8 @@ def in_random_frame(tool_mesh: TriMesh, seed: int, shift_m: float = 0.05) -> tup
     return tool_mesh.transformed(transform[:3, :3], transform[:3, 3]), transform
 
 
-def pins(name, length, radius, **extra):
-    return ToolSpec(name, "rolling_pin", {"length": length, "radius": radius, **extra}, novel_for=("roll",))
+def novel(name: str, family: str, tasks: str | tuple[str, ...], **params) -> ToolSpec:
+    return ToolSpec(name, family, params, novel_for=(tasks,) if isinstance(tasks, str) else tasks)
 
 
 LIBRARY = (
@@ -181,63 +181,31 @@ LIBRARY = (
         "bowl",
         {"radius": 0.045, "handle_length": 0.16, "handle_angle_deg": 35.0},
         training_for=("large_scoop",),
-    ),
+    ),  # fmt: skip
     # Novel rolling tools: 0.5x to 2x the training pin's diameter; a mug and a bench scraper.
-    pins("pin_slim", 0.22, 0.0125, handle_length=0.05, handle_radius=0.008),
-    pins("pin_handled", 0.2, 0.028, handle_length=0.06),
-    pins("pin_french", 0.3, 0.024, end_radius=0.012),
-    pins("pin_fat", 0.18, 0.05, handle_length=0.05, handle_radius=0.015),
-    ToolSpec("mug_wide", "cup", {"radius": 0.045, "height": 0.09, "handle": True}, novel_for=("roll", "large_scoop")),
-    ToolSpec("scraper_bench", "scraper", {}, novel_for=("roll", "cut")),
+    novel("pin_slim", "rolling_pin", "roll", length=0.22, radius=0.0125, handle_length=0.05, handle_radius=0.008),
+    novel("pin_handled", "rolling_pin", "roll", length=0.2, radius=0.028, handle_length=0.06),
+    novel("pin_french", "rolling_pin", "roll", length=0.3, radius=0.024, end_radius=0.012),
+    novel("pin_fat", "rolling_pin", "roll", length=0.18, radius=0.05, handle_length=0.05, handle_radius=0.015),
+    novel("mug_wide", "cup", ("roll", "large_scoop"), radius=0.045, height=0.09, handle=True),
+    novel("scraper_bench", "scraper", ("roll", "cut")),
     # Novel cutting tools: 0.5x to 2x the chef's knife's blade height; a spatula and the scraper.
-    ToolSpec(
-        "knife_paring",
-        "knife",
-        {"blade_length": 0.09, "blade_height": 0.025, "handle_length": 0.08},
-        novel_for=("cut",),
-    ),  # fmt: skip
-    ToolSpec("knife_long", "knife", {"blade_length": 0.22, "blade_height": 0.04}, novel_for=("cut",)),
-    ToolSpec("knife_curved", "knife", {"blade_length": 0.16, "blade_height": 0.05, "curve": 0.012}, novel_for=("cut",)),
-    ToolSpec("cleaver", "knife", {"blade_length": 0.14, "blade_height": 0.1, "thickness": 0.004}, novel_for=("cut",)),
-    ToolSpec("spatula_flat", "spatula", {}, novel_for=("cut", "small_scoop")),
+    novel("knife_paring", "knife", "cut", blade_length=0.09, blade_height=0.025, handle_length=0.08),
+    novel("knife_long", "knife", "cut", blade_length=0.22, blade_height=0.04),
+    novel("knife_curved", "knife", "cut", blade_length=0.16, blade_height=0.05, curve=0.012),
+    novel("cleaver", "knife", "cut", blade_length=0.14, blade_height=0.1, thickness=0.004),
+    novel("spatula_flat", "spatula", ("cut", "small_scoop")),
     # Novel scooping tools: 0.5x to 2x the training bowl's diameter; mugs and a spatula.
-    ToolSpec("spoon_tiny", "bowl", {"radius": 0.015, "handle_length": 0.1}, novel_for=("small_scoop",)),
-    ToolSpec(
-        "spoon_deep",
-        "bowl",
-        {"radius": 0.028, "handle_length": 0.12, "handle_angle_deg": 10.0},
-        novel_for=("small_scoop",),
-    ),  # fmt: skip
-    ToolSpec(
-        "ladle_angled",
-        "bowl",
-        {"radius": 0.032, "handle_length": 0.16, "handle_angle_deg": 45.0},
-        novel_for=("small_scoop",),
-    ),  # fmt: skip
-    ToolSpec(
-        "ladle_big",
-        "bowl",
-        {"radius": 0.06, "depth": 0.045, "handle_length": 0.16, "handle_angle_deg": 30.0},
-        novel_for=("small_scoop",),
-    ),  # fmt: skip
-    ToolSpec("mug_small", "cup", {"radius": 0.028, "height": 0.05, "handle": True}, novel_for=("small_scoop",)),
-    ToolSpec("spoon_medium", "bowl", {"radius": 0.0225, "handle_length": 0.12}, novel_for=("large_scoop",)),
-    ToolSpec(
-        "ladle_deep",
-        "bowl",
-        {"radius": 0.05, "handle_length": 0.18, "handle_angle_deg": 30.0},
-        novel_for=("large_scoop",),
-    ),  # fmt: skip
-    ToolSpec(
-        "ladle_shallow", "bowl", {"radius": 0.05, "depth": 0.03, "handle_length": 0.16}, novel_for=("large_scoop",)
-    ),  # fmt: skip
-    ToolSpec(
-        "ladle_huge",
-        "bowl",
-        {"radius": 0.09, "depth": 0.05, "handle_length": 0.2, "handle_angle_deg": 25.0},
-        novel_for=("large_scoop",),
-    ),  # fmt: skip
-    ToolSpec("spatula_wide", "spatula", {"blade_width": 0.1, "blade_length": 0.12}, novel_for=("large_scoop",)),
+    novel("spoon_tiny", "bowl", "small_scoop", radius=0.015, handle_length=0.1),
+    novel("spoon_deep", "bowl", "small_scoop", radius=0.028, handle_length=0.12, handle_angle_deg=10.0),
+    novel("ladle_angled", "bowl", "small_scoop", radius=0.032, handle_length=0.16, handle_angle_deg=45.0),
+    novel("ladle_big", "bowl", "small_scoop", radius=0.06, depth=0.045, handle_length=0.16, handle_angle_deg=30.0),
+    novel("mug_small", "cup", "small_scoop", radius=0.028, height=0.05, handle=True),
+    novel("spoon_medium", "bowl", "large_scoop", radius=0.0225, handle_length=0.12),
+    novel("ladle_deep", "bowl", "large_scoop", radius=0.05, handle_length=0.18, handle_angle_deg=30.0),
+    novel("ladle_shallow", "bowl", "large_scoop", radius=0.05, depth=0.03, handle_length=0.16),
+    novel("ladle_huge", "bowl", "large_scoop", radius=0.09, depth=0.05, handle_length=0.2, handle_angle_deg=25.0),
+    novel("spatula_wide", "spatula", "large_scoop", blade_width=0.1, blade_length=0.12),
 )
 TOOLS_BY_NAME = {spec.name: spec for spec in LIBRARY}
 USER_LIBRARY_ENV = "TOOLGEN_TOOL_LIBRARY"
