@@ -35,6 +35,23 @@ def pose_vectors(T: np.ndarray) -> tuple[list[float], list[float]]:
     return [float(v) for v in T[:3, 3]], [float(v) for v in Rotation.from_matrix(T[:3, :3]).as_quat()]
 
 
+def check_rigid_poses(poses, name: str = "poses", tolerance: float = 1e-5) -> np.ndarray:
+    """(N, 4, 4) rigid transforms, N >= 1, finite, rotations orthonormal within `tolerance`; raises PoseError."""
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4) or len(poses) == 0:
+        raise PoseError(f"{name}: expected a non-empty (N, 4, 4) array, got shape {poses.shape}")
+    if not np.isfinite(poses).all():
+        raise PoseError(f"{name}: contains NaN/inf")
+    R = poses[:, :3, :3]
+    orthogonality = np.abs(R @ R.transpose(0, 2, 1) - np.eye(3)).max(axis=(1, 2))
+    bad = np.flatnonzero(
+        (orthogonality > tolerance) | (np.linalg.det(R) < 0) | np.any(poses[:, 3] != [0, 0, 0, 1], axis=1)
+    )
+    if bad.size:
+        raise PoseError(f"{name}: pose {int(bad[0])} is not a rigid transform")
+    return poses
+
+
 def load_tool_poses(path: str | Path) -> np.ndarray:
     """(N, 4, 4) tool poses from a file: `toolgen align`'s poses.json (`tool_poses` as 4x4 lists), a planner
     response saved by `toolgen plan --out` (`tool_poses` as position + orientation_xyzw), or an (N, 4, 4) .npy.

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from toolgen_common.poses import PoseError, check_rigid_poses
 from toolgen_executor.config import ExecutorConfig, SmoothingConfig
 from toolgen_executor.kinematics import PandaKinematics
 from toolgen_executor.safety import LimitReport, LimitViolationError, check_samples
@@ -37,17 +38,10 @@ class ExecutionPlan:
 
 def validate_poses(poses, name: str = "tool_poses") -> np.ndarray:
     """(N, 4, 4) rigid transforms, N >= 1, finite; raises InvalidTrajectoryError."""
-    poses = np.asarray(poses, dtype=np.float64)
-    if poses.ndim != 3 or poses.shape[1:] != (4, 4) or len(poses) == 0:
-        raise InvalidTrajectoryError(f"{name}: expected a non-empty (N, 4, 4) array, got shape {poses.shape}")
-    if not np.isfinite(poses).all():
-        raise InvalidTrajectoryError(f"{name}: contains NaN/inf")
-    R = poses[:, :3, :3]
-    orthogonality = np.abs(R @ R.transpose(0, 2, 1) - np.eye(3)).max(axis=(1, 2))
-    bad = np.flatnonzero((orthogonality > 1e-5) | (np.linalg.det(R) < 0) | np.any(poses[:, 3] != [0, 0, 0, 1], axis=1))
-    if bad.size:
-        raise InvalidTrajectoryError(f"{name}: pose {int(bad[0])} is not a rigid transform")
-    return poses
+    try:
+        return check_rigid_poses(poses, name)
+    except PoseError as exc:
+        raise InvalidTrajectoryError(str(exc)) from exc
 
 
 def tool_to_flange_targets(tool_poses, dough_in_base, tool_in_flange) -> np.ndarray:

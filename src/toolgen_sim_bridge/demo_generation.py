@@ -12,7 +12,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from toolgen_common import HORIZON, TASKS
 from toolgen_common.dataset import (
@@ -26,6 +25,7 @@ from toolgen_common.dataset import (
     write_manifest,
 )
 from toolgen_common.progress import Progress
+from toolgen_sim_bridge.tools import to_tool_frame
 
 
 @dataclass(frozen=True)
@@ -51,8 +51,7 @@ def min_tool_distance(tool, poses: np.ndarray, frames: np.ndarray) -> float:
     """Smallest signed distance from the tool surface to any tracked particle over the demo [m]."""
     best = np.inf
     for pose, particles in zip(poses, frames, strict=True):
-        local = Rotation.from_quat(pose[3:]).inv().apply(particles - pose[:3])
-        best = min(best, float(tool.signed_distance(local).min()))
+        best = min(best, float(tool.signed_distance(to_tool_frame(particles, pose)).min()))
     return best
 
 
@@ -70,9 +69,7 @@ def worker_sim(profile: str, task: str, threads: int | None, n_particles: int = 
         from toolgen_sim_bridge.tasks import task_config
 
         init_taichi("cpu", cpu_threads=threads)
-        config = task_config(sim_config(profile), task)
-        if n_particles:
-            config = sim_config(profile, n_particles=n_particles)
+        config = sim_config(profile, n_particles=n_particles) if n_particles else task_config(sim_config(profile), task)
         _WORKER_STATE[key] = (DoughSim(config, 1), config)
     return _WORKER_STATE[key]
 

@@ -13,6 +13,7 @@ import`) is a folder of that format. Dimensions are metres.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import zlib
@@ -249,18 +250,28 @@ def load_library_tool(
     frame_seed: int | None = None,
 ) -> Tool:
     """A built-in tool, or one of the user library (`user_library(library)`); `frame_seed` puts it in a seeded
-    random frame (`in_random_frame`)."""
+    random frame (`in_random_frame`). Built-in tools are built once per process (demos and replays ask for the
+    same four again and again), so their arrays are shared: do not modify them; user tools are read from disk
+    each time, so an import takes effect."""
     if name in TOOLS_BY_NAME:
-        spec = TOOLS_BY_NAME[name]
-        mesh, friction = spec.mesh(), FRICTION[spec.family]
-    else:
-        folder = user_library(library)
-        entry = next((e for e in read_manifest(folder)["tools"] if e["name"] == name), None)
-        if entry is None:
-            raise UnknownToolError(name, folder)
-        from toolgen_sim_bridge.mesh_import import read_mesh
+        return _built_in_tool(name, resolution, n_points, frame_seed)
+    folder = user_library(library)
+    entry = next((e for e in read_manifest(folder)["tools"] if e["name"] == name), None)
+    if entry is None:
+        raise UnknownToolError(name, folder)
+    from toolgen_sim_bridge.mesh_import import read_mesh
 
-        mesh, friction = read_mesh(folder / entry["mesh"]).mesh, float(entry["friction"])
+    return _build(name, read_mesh(folder / entry["mesh"]).mesh, float(entry["friction"]), resolution, n_points,
+                  frame_seed)  # fmt: skip
+
+
+@functools.lru_cache(maxsize=64)
+def _built_in_tool(name: str, resolution: int, n_points: int, frame_seed: int | None) -> Tool:
+    spec = TOOLS_BY_NAME[name]
+    return _build(name, spec.mesh(), FRICTION[spec.family], resolution, n_points, frame_seed)
+
+
+def _build(name, mesh: TriMesh, friction: float, resolution: int, n_points: int, frame_seed: int | None) -> Tool:
     if frame_seed is not None:
         mesh = in_random_frame(mesh, frame_seed)[0]
     return make_tool(name, mesh, friction=friction, resolution=resolution, n_points=n_points)

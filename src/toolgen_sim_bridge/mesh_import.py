@@ -90,10 +90,8 @@ def _read_triangles(path: Path) -> tuple[np.ndarray, np.ndarray]:
     meshes = [g for g in scene.dump() if isinstance(g, trimesh.Trimesh) and len(g.faces)]
     if not meshes:
         raise ToolMeshError(f"{path}: the mesh has no faces (only points or lines?)")
-    offsets = np.cumsum([0] + [len(m.vertices) for m in meshes[:-1]])
-    vertices = np.concatenate([np.asarray(m.vertices, dtype=np.float64) for m in meshes])
-    faces = np.concatenate([np.asarray(m.faces, dtype=np.int64) + o for m, o in zip(meshes, offsets, strict=True)])
-    return vertices, faces
+    mesh = TriMesh.concat(*(TriMesh(np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)) for m in meshes))
+    return mesh.vertices, mesh.triangles
 
 
 def _merge_vertices(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -16,10 +16,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from toolgen_common.poses import PoseError, check_rigid_poses, pose_vectors
 from toolgen_sim_bridge.config import DEFAULT_STEPS_PER_WAYPOINT, SimConfig
 from toolgen_sim_bridge.env import DoughSim, Scene
 from toolgen_sim_bridge.tasks import TaskInstance
-from toolgen_sim_bridge.tools import Tool
+from toolgen_sim_bridge.tools import Tool, to_tool_frame
 
 SETTLE_STEPS = 10  # zero-action steps with the tool lifted out before the episode (as the release)
 
@@ -35,30 +36,14 @@ def dough_frame(particles: np.ndarray) -> np.ndarray:
     return frame
 
 
-def matrix_to_pose7(T: np.ndarray) -> np.ndarray:
-    return np.concatenate([T[:3, 3], Rotation.from_matrix(T[:3, :3]).as_quat()])
-
-
-def pose7_to_matrix(pose: np.ndarray) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_quat(pose[3:]).as_matrix()
-    T[:3, 3] = pose[:3]
-    return T
-
-
 def check_plan(poses) -> np.ndarray:
     poses = np.asarray(poses, dtype=np.float64)
     if poses.ndim != 3 or poses.shape[1:] != (4, 4) or len(poses) < 2:
         raise PlanError(f"a plan is (H+1, 4, 4) tool poses with H >= 1, got shape {poses.shape}")
-    if not np.isfinite(poses).all():
-        raise PlanError("the plan contains NaN or inf")
-    R = poses[:, :3, :3]
-    bad = np.flatnonzero(
-        (np.abs(R @ R.transpose(0, 2, 1) - np.eye(3)).max(axis=(1, 2)) > 1e-4) | (np.linalg.det(R) < 0)
-    )
-    if bad.size:
-        raise PlanError(f"plan pose {int(bad[0])} is not a rigid transform")
-    return poses
+    try:
+        return check_rigid_poses(poses, "plan", tolerance=1e-4)
+    except PoseError as exc:
+        raise PlanError(str(exc)) from exc
 
 
 def tracking_actions(current: np.ndarray, target: np.ndarray, config: SimConfig, max_steps: int) -> list[np.ndarray]:
@@ -99,11 +84,12 @@ class PlanExecution:
         }
 
 
-def settle(sim: DoughSim, instance: TaskInstance, tool: Tool, initial_pose: np.ndarray | None = None) -> None:
-    """Reset the environment to the instance's dough with the tool parked at `initial_pose` (default: the
-    instance's) and let the dough settle with the tool lifted out."""
-    pose = instance.initial_tool_pose if initial_pose is None else initial_pose
-    sim.reset([Scene(instance.particles, instance.volume_m3, tool, pose)], settle_steps=SETTLE_STEPS)
+def settle(sim: DoughSim, instance: TaskInstance, tool: Tool) -> None:
+    """Reset the environment to the instance's dough with the tool parked at its initial pose and let the dough
+    settle with the tool lifted out."""
+    sim.reset(
+        [Scene(instance.particles, instance.volume_m3, tool, instance.initial_tool_pose)], settle_steps=SETTLE_STEPS
+    )
 
 
 def execute_plan(
@@ -112,19 +98,17 @@ def execute_plan(
     tool: Tool,
     plan_in_dough: np.ndarray,
     steps_per_waypoint: int = DEFAULT_STEPS_PER_WAYPOINT,
-    initial_pose: np.ndarray | None = None,
 ) -> PlanExecution:
     """Settle the dough with the tool parked, teleport it to T_0 = plan[0], track plan[1..H] (dough frame)."""
     if steps_per_waypoint < 1:
         raise PlanError(f"steps_per_waypoint must be >= 1, got {steps_per_waypoint}")
     plan = check_plan(plan_in_dough)
-    settle(sim, instance, tool, initial_pose)
+    settle(sim, instance, tool)
     dough = sim.particles()[0]
     dough_in_world = dough_frame(dough)
-    targets = np.stack([matrix_to_pose7(dough_in_world @ T) for T in plan])
+    targets = np.stack([np.concatenate(pose_vectors(dough_in_world @ T)) for T in plan])
     sim.teleport_tools(targets[0][None])
-    reset_local = Rotation.from_quat(targets[0, 3:]).inv().apply(dough - targets[0, :3])
-    penetration = float(max(0.0, -tool.signed_distance(reset_local).min()))
+    penetration = float(max(0.0, -tool.signed_distance(to_tool_frame(dough, targets[0])).min()))
     frames, reached, steps = [dough], [sim.tool_poses()[0]], 0
     for target in targets[1:]:
         for action in tracking_actions(sim.tool_poses()[0], target, sim.config, steps_per_waypoint):

@@ -20,7 +20,7 @@ from toolgen_sim_bridge.library import in_random_frame, load_library_tool
 from toolgen_sim_bridge.mesh_import import ToolImportWarning, read_mesh
 from toolgen_sim_bridge.plan_execution import DEFAULT_STEPS_PER_WAYPOINT, PlanExecution, execute_plan, settle
 from toolgen_sim_bridge.tasks import TaskInstance, sample_task, scripted_actions
-from toolgen_sim_bridge.tools import Tool, make_tool
+from toolgen_sim_bridge.tools import Tool, make_tool, to_tool_frame
 
 
 class ActionsFileError(ValueError):
@@ -133,9 +133,7 @@ def simulate(sim: DoughSim, instance: TaskInstance, tool: Tool, actions: np.ndar
 def lifted_fraction(tool: Tool, pose: np.ndarray, particles: np.ndarray, margin_m: float = 0.005) -> float:
     """Share of the particles the tool carries: inside its bounding box (tool frame, plus `margin_m`) and more
     than 1 cm above the table."""
-    from scipy.spatial.transform import Rotation
-
-    local = Rotation.from_quat(pose[3:]).inv().apply(particles - pose[:3])
+    local = to_tool_frame(particles, pose)
     lo, hi = tool.mesh.vertices.min(0) - margin_m, tool.mesh.vertices.max(0) + margin_m
     carried = ((local >= lo) & (local <= hi)).all(axis=1) & (particles[:, 2] > 0.01)
     return float(carried.mean())

@@ -134,6 +134,13 @@ def _components(mesh: TriMesh) -> list[TriMesh]:
     return parts
 
 
+def to_tool_frame(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """(M, 3) world points -> the frame of a tool at (7,) pose (position + quaternion x, y, z, w)."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_quat(pose[3:]).inv().apply(np.asarray(points) - pose[:3])
+
+
 def surface_points(mesh: TriMesh, n_points: int, seed: int = 0) -> np.ndarray:
     """(n_points, 3) points uniform over the surface area (area-weighted triangles, uniform barycentrics)."""
     rng = np.random.default_rng(seed)

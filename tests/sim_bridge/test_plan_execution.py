@@ -7,14 +7,12 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from toolgen_common.poses import PoseError, load_tool_poses
+from toolgen_common.poses import PoseError, load_tool_poses, pose_matrix, pose_vectors
 from toolgen_sim_bridge.config import sim_config
 from toolgen_sim_bridge.plan_execution import (
     PlanError,
     check_plan,
     dough_frame,
-    matrix_to_pose7,
-    pose7_to_matrix,
     tracking_actions,
 )
 
@@ -53,7 +51,7 @@ def test_dough_frame_and_pose_conversions():
     particles = np.array([[0.01, 0.02, 0.0], [0.03, 0.04, 0.05]])
     np.testing.assert_allclose(dough_frame(particles)[:3, 3], [0.02, 0.03, 0.0])
     pose = np.array([0.1, -0.2, 0.3, *Rotation.from_euler("xyz", [0.1, 0.2, 0.3]).as_quat()])
-    np.testing.assert_allclose(matrix_to_pose7(pose7_to_matrix(pose)), pose, atol=1e-12)
+    np.testing.assert_allclose(np.concatenate(pose_vectors(pose_matrix(pose[:3], pose[3:]))), pose, atol=1e-12)
 
 
 def test_pose_files_of_align_plan_and_numpy(tmp_path):
@@ -90,7 +88,7 @@ def test_a_plan_aligned_to_a_scripted_demo_scores_like_the_demo(task):
     tool = load_library_tool(training_tool(task).name)
     scripted = run_rollout(config, task, tool, seed=1)
     dough = dough_frame(scripted.frames[0])
-    true_plan = np.stack([np.linalg.inv(dough) @ pose7_to_matrix(p) for p in scripted.tool_poses])
+    true_plan = np.stack([np.linalg.inv(dough) @ pose_matrix(p[:3], p[3:]) for p in scripted.tool_poses])
     generated = np.einsum("tij,nj->tni", true_plan[:, :3, :3], tool.points) + true_plan[:, None, :3, 3]
     aligned = align_tool(tool.points, (scripted.frames[0] - dough[:3, 3])[::8], generated)
     executed = run_rollout(config, task, tool, seed=1, plan=aligned.tool_poses, random_initial_pose=True)

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from toolgen_sim_bridge.plan_execution import dough_frame, pose7_to_matrix
+from toolgen_common.poses import pose_matrix
+from toolgen_sim_bridge.plan_execution import dough_frame
 from toolgen_sim_bridge.tools import lathe, save_mesh
 
 
@@ -34,7 +35,9 @@ def test_scripted_rollout_prints_the_metric_and_renders(tmp_path):
     # The same motion as a plan of tool poses in the dough frame, with the tool parked at a random pose first:
     # another initial pose, the same reset pose (teleported), the same result.
     dough = dough_frame(saved["frames"][0])
-    np.save(tmp_path / "plan.npy", np.stack([np.linalg.inv(dough) @ pose7_to_matrix(p) for p in saved["tool_poses"]]))
+    np.save(
+        tmp_path / "plan.npy", np.stack([np.linalg.inv(dough) @ pose_matrix(p[:3], p[3:]) for p in saved["tool_poses"]])
+    )
     result = toolgen("sim", "rollout", "--task", "cut", "--poses", str(tmp_path / "plan.npy"), "--random-initial-pose",
                      "--particles", "8192")  # fmt: skip
     assert result.returncode == 0, result.stderr
