@@ -2,7 +2,8 @@
 its subcommand runs).
 
 toolgen launch GRAPH                 start a node graph (built-in name or YAML file)
-toolgen plan | align                 the planner (toolgen_planner/cli.py)
+toolgen plan | align | generate      the planner (toolgen_planner/cli.py)
+toolgen train                        train ToolGen's networks (toolgen_model/cli.py)
 toolgen perceive | clouds ...        perception (toolgen_perception/cli.py)
 toolgen execute --dry-run            the executor (toolgen_executor/cli.py)
 toolgen sim ... | demos ...          the simulator and demonstrations (toolgen_sim_bridge/cli.py)
@@ -22,11 +23,12 @@ import sys
 from toolgen_common.cli_support import report_failure
 from toolgen_common.launcher import run_node_module
 from toolgen_executor import cli as executor_cli
+from toolgen_model import cli as model_cli
 from toolgen_perception import cli as perception_cli
 from toolgen_planner import cli as planner_cli
 from toolgen_sim_bridge import cli as sim_bridge_cli
 
-ROLE_CLIS = (planner_cli, perception_cli, executor_cli, sim_bridge_cli)
+ROLE_CLIS = (planner_cli, model_cli, perception_cli, executor_cli, sim_bridge_cli)
 
 
 def _cmd_launch(args) -> int:

@@ -1,8 +1,11 @@
-"""The planner's configuration: `PoseOptConfig` of the sequential pose optimisation. No torch import."""
+"""The planner's configuration: `PlannerConfig` (the ToolGen pipeline) with its `PoseOptConfig` (the sequential
+pose optimisation). No torch import."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
 
 from toolgen_common import HORIZON
 from toolgen_common.validation import check_choice, check_range
@@ -51,3 +54,34 @@ class PoseOptConfig:
         check_range("seed", self.seed, 0, integer=True)
         check_range("max_dough_points", self.max_dough_points, 1, integer=True)
         check_range("init_translation_range_m", self.init_translation_range_m, 0.0, 10.0)
+
+
+# The shipped weights (data/weights/toolgen.pt in the source tree); TOOLGEN_WEIGHTS overrides the default.
+SHIPPED_WEIGHTS = Path(__file__).resolve().parents[2] / "data" / "weights" / "toolgen.pt"
+
+
+def default_weights() -> str:
+    return os.environ.get("TOOLGEN_WEIGHTS") or str(SHIPPED_WEIGHTS)
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """The ToolGen pipeline: D_score -> G_reset (several samples) -> reset alignment (best sample kept) ->
+    G_path + SVD -> delta alignment."""
+
+    weights: str = field(default_factory=default_weights)
+    reset_samples: int = 4  # P^gen_0 samples drawn; the one the real tool fits best is kept
+    rank_inits: int = 16  # samples are ranked by a coarse alignment (ICP from this many starts + 4 principal-
+    rank_points: int = 100  # axis ones, on clouds of this many points); the best is then aligned in full
+    sampling_steps: int = 0  # Heun steps of G_reset (0: the model's own)
+    seed: int = 0  # requests with seed 0 use this one
+    threads: int = 2  # torch threads
+    pose_opt: PoseOptConfig = field(default_factory=PoseOptConfig)
+
+    def __post_init__(self):
+        check_range("reset_samples", self.reset_samples, 1, 64, integer=True)
+        check_range("rank_inits", self.rank_inits, 1, 100000, integer=True)
+        check_range("rank_points", self.rank_points, 3, 100000, integer=True)
+        check_range("sampling_steps", self.sampling_steps, 0, 1000, integer=True)
+        check_range("seed", self.seed, 0, integer=True)
+        check_range("threads", self.threads, 1, 256, integer=True)

@@ -3,28 +3,33 @@
 Request -> validated numpy clouds (`parse_plan_request`) -> planner -> response. Every failure becomes an
 error code and a message in the response; the node keeps serving.
 
-This build has no trained ToolGen weights, so a valid request is answered MODEL_NOT_LOADED; requests
-are still fully validated so clients get EMPTY_CLOUD / NAN_IN_CLOUD / FRAME_MISMATCH / ... as they will
-from the full planner.
+The ToolGen weights (parameter `weights`, default data/weights/toolgen.pt or $TOOLGEN_WEIGHTS) load in a
+background thread when the node starts; a request that arrives meanwhile waits for them (up to `load_wait_s`).
+A missing or corrupt weights file is answered MODEL_NOT_LOADED with the path and the problem; the node stays up.
+Requests queue (`queue_depth` deep, reliable) and are planned one at a time.
 
+Parameters: weights, reset_samples, load_wait_s, queue_depth, threads.
 Run: `python -m toolgen_planner.node` (or `toolgen launch planner`).
 """
 
 from __future__ import annotations
 
 import math
+import threading
 import time
 from dataclasses import dataclass
 
 import numpy as np
+from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from toolgen_interfaces.msg import StageTiming
 from toolgen_interfaces.srv import PlanToolTrajectory
 
-from toolgen_common import TASKS
+from toolgen_common import TASKS, WAYPOINT_PERIOD_S
 from toolgen_common.interfaces import PLAN_SERVICE
 from toolgen_common.node_main import run_node
-from toolgen_common.pointcloud2 import cloud_to_numpy
+from toolgen_common.pointcloud2 import cloud_to_numpy, numpy_to_cloud
 from toolgen_common.points import (
     BigEndianCloudError,
     CloudError,
@@ -33,6 +38,7 @@ from toolgen_common.points import (
     MissingFieldError,
     NonFiniteCloudError,
 )
+from toolgen_common.ros_conversions import matrix_to_pose
 
 Response = PlanToolTrajectory.Response
 
@@ -115,30 +121,106 @@ def parse_plan_request(request: PlanToolTrajectory.Request) -> PlanInputs:
 class PlannerNode(Node):
     def __init__(self):
         super().__init__("planner")
-        self._service = self.create_service(PlanToolTrajectory, PLAN_SERVICE, self._handle)
-        self.get_logger().info(f"serving {PLAN_SERVICE} (no ToolGen weights loaded: answers MODEL_NOT_LOADED)")
+        from toolgen_planner.config import PlannerConfig, default_weights
+
+        weights = self.declare_parameter("weights", default_weights()).value
+        samples = self.declare_parameter("reset_samples", PlannerConfig.reset_samples).value
+        threads = self.declare_parameter("threads", PlannerConfig.threads).value
+        self._load_wait_s = float(self.declare_parameter("load_wait_s", 60.0).value)
+        depth = int(self.declare_parameter("queue_depth", 1000).value)
+        self._config = PlannerConfig(weights=weights, reset_samples=samples, threads=threads)
+        self._planner = None
+        self._load_error = ""
+        self._loaded = threading.Event()
+        threading.Thread(target=self._load, daemon=True, name="load-weights").start()
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.RELIABLE)
+        self._service = self.create_service(PlanToolTrajectory, PLAN_SERVICE, self._handle, qos_profile=qos)
+        self.get_logger().info(f"serving {PLAN_SERVICE} (queue {depth}); loading weights {weights}")
+
+    def _load(self) -> None:
+        from toolgen_model.checkpoint import CheckpointError
+        from toolgen_planner.pipeline import ToolGenPlanner
+
+        start = time.perf_counter()
+        try:
+            self._planner = ToolGenPlanner.load(self._config)
+            meta = self._planner.metadata
+            self.get_logger().info(
+                f"weights loaded in {time.perf_counter() - start:.1f} s: {self._config.weights} "
+                f"(commit {meta.get('commit')}, {meta.get('train_demos')} demos, tools {meta.get('tool_names')})"
+            )
+        except CheckpointError as exc:
+            self._load_error = str(exc)
+            self.get_logger().error(f"no ToolGen model: {exc}")
+        except Exception as exc:  # the node stays up and answers MODEL_NOT_LOADED with the reason
+            self._load_error = f"{self._config.weights}: {exc!r}"
+            self.get_logger().error(f"no ToolGen model: {self._load_error}")
+        finally:
+            self._loaded.set()
+
+    def _model(self):
+        if not self._loaded.wait(self._load_wait_s):
+            message = f"weights {self._config.weights} still loading after {self._load_wait_s:.0f} s"
+            raise PlanRequestError(Response.MODEL_NOT_LOADED, message)
+        if self._planner is None:
+            raise PlanRequestError(Response.MODEL_NOT_LOADED, f"no ToolGen model loaded: {self._load_error}")
+        return self._planner
 
     def _handle(self, request, response):
+        from toolgen_planner.pose_optimisation import OptimisationFailedError
+
         start = time.perf_counter()
         response.chosen_tool_index = -1
         try:
             inputs = parse_plan_request(request)
             response.timings.append(StageTiming(stage="validate", seconds=time.perf_counter() - start))
-            raise PlanRequestError(
-                Response.MODEL_NOT_LOADED,
-                f"request valid ({inputs.observation.shape[0]} observation, {inputs.goal.shape[0]} goal points, "
-                f"{len(inputs.tools)} tool(s)) but no trained ToolGen weights are loaded in this planner",
-            )
+            plan = self._model().plan(
+                inputs.observation, inputs.goal, inputs.tools, task=inputs.task, seed=inputs.seed,
+                num_reset_inits=inputs.num_reset_inits, lambda_collision=inputs.lambda_collision,
+                lambda_regularisation=inputs.lambda_regularisation,
+            )  # fmt: skip
+            fill_response(response, plan, inputs, request)
         except PlanRequestError as exc:
             response.success, response.error_code, response.message = False, exc.code, str(exc)
+        except OptimisationFailedError as exc:
+            response.success, response.error_code = False, Response.OPTIMISATION_FAILED
+            response.message = f"pose optimisation failed: {exc}"
         except Exception as exc:  # keep serving whatever happens; report it
             self.get_logger().error(f"internal error: {exc!r}")
             response.success, response.error_code = False, Response.INTERNAL_ERROR
             response.message = f"internal error: {exc!r}"
         response.timings.append(StageTiming(stage="total", seconds=time.perf_counter() - start))
         level = self.get_logger().info if response.success else self.get_logger().warning
-        level(f"request answered with code {response.error_code}: {response.message}")
+        level(f"request answered with code {response.error_code} in {time.perf_counter() - start:.2f} s: "
+              f"{response.message}")  # fmt: skip
         return response
+
+
+def _pose_stamped(T: np.ndarray, frame_id: str, t_s: float) -> PoseStamped:
+    msg = PoseStamped(pose=matrix_to_pose(T))
+    msg.header.frame_id = frame_id
+    msg.header.stamp.sec, msg.header.stamp.nanosec = int(t_s), int(round((t_s - int(t_s)) * 1e9))
+    return msg
+
+
+def fill_response(response, plan, inputs: PlanInputs, request) -> None:
+    """A successful response from a pipeline `Plan`: stamped poses 0.5 s apart, the reset pose, the chosen
+    tool, the stage timings and (on request) the generated clouds."""
+    response.success, response.error_code = True, Response.OK
+    frame = inputs.frame_id
+    response.tool_poses = [_pose_stamped(T, frame, i * WAYPOINT_PERIOD_S) for i, T in enumerate(plan.tool_poses)]
+    response.reset_pose = _pose_stamped(plan.reset_pose, inputs.frame_id, 0.0)
+    response.chosen_tool_index = plan.chosen_tool if request.candidate_tools else -1
+    response.timings.extend(StageTiming(stage=k.removesuffix("_s"), seconds=v) for k, v in plan.timings.items()
+                            if k != "total_s")  # fmt: skip
+    if request.return_generated_clouds:
+        response.generated_trajectory = [numpy_to_cloud(c, inputs.frame_id) for c in plan.generated]
+    chosen = f"candidate {plan.chosen_tool}" if request.candidate_tools else "the given tool"
+    response.message = (
+        f"planned {len(plan.tool_poses)} poses with {chosen} (D_score {plan.scores}); reset sample "
+        f"{plan.reset_sample} of {len(plan.reset_fit_m)}, J_reset {plan.reset_cost * 1e3:.2f} mm, "
+        f"J_delta {plan.delta_cost * 1e3:.1f} mm; planning {plan.timings['total_s']:.2f} s"
+    )
 
 
 def main(args=None) -> None:

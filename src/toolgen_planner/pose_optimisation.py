@@ -345,9 +345,40 @@ def _optimise_deltas(R0, p0, tool, generated, config, gen):
     return _gauss_newton_poses(R0, p0, warm, tool, generated[1:], config)
 
 
-# ------------------------------------------------------------------ entry point
-def align_tool(tool, observation, generated, config: PoseOptConfig | None = None, **overrides) -> AlignmentResult:
-    """Run Alg. 1: reset pose from random starts, then the delta poses. See the module docstring."""
+# ------------------------------------------------------------------ entry points
+@dataclass
+class ResetAlignment:
+    """pose (4, 4) T_0; cost J_reset; fit_cost CD(P^gen_0 -> T_0 P^tool) [m], the alignment term alone."""
+
+    pose: np.ndarray
+    cost: float
+    fit_cost: float
+    seconds: float
+
+
+def align_reset(tool, observation, generated0, config: PoseOptConfig | None = None, **overrides) -> ResetAlignment:
+    """The reset stage of Alg. 1 alone: T_0 of the real tool (N, 3) against one generated cloud (M, 3)."""
+    config = replace(config or PoseOptConfig(), **overrides)
+    tool, dough, generated = validate_inputs(tool, observation, np.asarray(generated0)[None], 0)
+    gen = torch.Generator().manual_seed(config.seed)
+    dough = _subsample(dough, config.max_dough_points, gen)
+    tool = ToolCloud(tool)
+    start = time.perf_counter()
+    with torch.inference_mode(False):
+        R0, p0 = _optimise_reset(tool, dough, generated[0], config, gen)
+        with torch.no_grad():
+            cost = float(reset_cost(R0[None], p0[None], tool, generated[0], dough, config.lambda_collision)[0])
+            fit = float(tool.one_way_cd(generated[0][None], R0[None], p0[None])[0])
+    if not (np.isfinite(cost) and torch.isfinite(R0).all() and torch.isfinite(p0).all()):
+        raise OptimisationFailedError(f"non-finite reset pose or cost ({cost})")
+    return ResetAlignment(geo.make_pose(R0, p0).double().numpy(), cost, fit, time.perf_counter() - start)
+
+
+def align_tool(
+    tool, observation, generated, config: PoseOptConfig | None = None, reset_pose=None, **overrides
+) -> AlignmentResult:
+    """Run Alg. 1: reset pose from random starts (or `reset_pose` (4, 4) as given), then the delta poses.
+    See the module docstring."""
     config = replace(config or PoseOptConfig(), **overrides)
     tool, dough, generated = validate_inputs(tool, observation, generated, config.horizon)
     gen = torch.Generator().manual_seed(config.seed)
@@ -356,7 +387,11 @@ def align_tool(tool, observation, generated, config: PoseOptConfig | None = None
     timings = {}
     with torch.inference_mode(False):
         start = time.perf_counter()
-        R0, p0 = _optimise_reset(tool, dough, generated[0], config, gen)
+        if reset_pose is None:
+            R0, p0 = _optimise_reset(tool, dough, generated[0], config, gen)
+        else:
+            given = torch.as_tensor(np.asarray(reset_pose), dtype=DTYPE)
+            R0, p0 = given[:3, :3], given[:3, 3]
         timings["reset_s"] = time.perf_counter() - start
         start = time.perf_counter()
         deltas = _optimise_deltas(R0, p0, tool, generated, config, gen)

@@ -1,0 +1,50 @@
+"""The model's subcommand: `toolgen train`."""
+
+from __future__ import annotations
+
+import json
+
+from toolgen_common.cli_support import EXIT_OK, config_default
+from toolgen_model.config import TrainConfig
+
+
+def load_configs(path: str | None, epochs: int | None, time_limit_min: float | None, seed: int | None):
+    """(ModelConfig, TrainConfig) from a YAML/JSON file {model: {...}, train: {...}} and the flags."""
+    from toolgen_model.config import ModelConfig
+
+    values: dict = {}
+    if path:
+        import yaml
+
+        with open(path) as f:
+            values = yaml.safe_load(f) or {}
+        unknown = set(values) - {"model", "train"}
+        if unknown:
+            raise ValueError(f"{path}: unknown sections {sorted(unknown)}; expected 'model' and 'train'")
+    train = dict(values.get("train") or {})
+    for name, value in (("epochs", epochs), ("time_limit_min", time_limit_min), ("seed", seed)):
+        if value is not None:
+            train[name] = value
+    return ModelConfig.from_dict(values.get("model") or {}), TrainConfig.from_dict(train)
+
+
+def _cmd_train(args) -> int:
+    from toolgen_model.training import train
+
+    model_config, train_config = load_configs(args.config, args.epochs, args.time_limit_min, args.seed)
+    run = train(args.data, args.out, model_config, train_config, resume=args.resume)
+    print(json.dumps({"out": str(run.out), "minutes": round(run.minutes, 1), "epochs": len(run.history),
+                      "best": run.best}, indent=1))  # fmt: skip
+    return EXIT_OK
+
+
+def register(commands, bench) -> None:
+    p = commands.add_parser("train", help="train G_reset, G_path and D_score on a demo dataset (resumable)")
+    p.add_argument("--data", required=True, help="dataset folder of `toolgen demos generate` (with manifest.json)")
+    p.add_argument("--out", required=True, help="run folder: model.pt, last.pt, history.json, curves.png")
+    p.add_argument("--config", help="YAML/JSON with 'model' and 'train' sections (toolgen_model/config.py)")
+    p.add_argument("--epochs", type=int, help=f"default {config_default(TrainConfig, 'epochs')}")
+    p.add_argument("--time-limit-min", type=float, help="stop with a checkpoint after this many minutes")
+    p.add_argument("--seed", type=int, help=f"default {config_default(TrainConfig, 'seed')}")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt (same configs)")
+    p.set_defaults(func=_cmd_train)

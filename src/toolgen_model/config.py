@@ -1,0 +1,97 @@
+"""Configurations of the models (`ModelConfig`) and of training (`TrainConfig`). No torch import."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+from toolgen_common import HORIZON
+from toolgen_common.validation import ConfigError, check_range
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Sizes of the three networks. Clouds are resampled to these sizes; positions are in the model frame
+    (centred at the dough centroid, divided by the radius of the dough + goal cloud)."""
+
+    horizon: int = HORIZON
+    dough_points: int = 512
+    goal_points: int = 512
+    tool_points: int = 256  # the real tool's cloud as the encoders see it
+    generated_points: int = 512  # points of each generated tool cloud P^gen_t
+    scene_width: int = 256  # global feature of [dough, goal] (PointNet++ SSG)
+    tool_width: int = 256  # global feature of the canonicalised tool (PointNet)
+    condition_width: int = 256
+    velocity_width: int = 256  # G_reset's per-point velocity field
+    velocity_layers: int = 4
+    path_width: int = 128  # G_path's per-point feature
+    noise_std: float = 0.5  # std of the flow-matching source distribution (model units)
+    sampling_steps: int = 10  # Heun steps from noise to a tool cloud
+
+    def __post_init__(self):
+        for f in fields(self):
+            if f.name == "noise_std":
+                check_range(f.name, self.noise_std, 0.0, 10.0, low_inclusive=False)
+            else:
+                check_range(f.name, getattr(self, f.name), 1, 100000, integer=True)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict) -> ModelConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = set(values) - known
+        if unknown:
+            raise ConfigError(f"unknown model config fields {sorted(unknown)}")
+        return cls(**values)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training schedule and augmentation. An epoch is one pass over the training demos."""
+
+    epochs: int = 300
+    batch_size: int = 16
+    learning_rate: float = 1e-3
+    min_learning_rate: float = 5e-5  # cosine decay to this
+    weight_decay: float = 0.0
+    seed: int = 0
+    threads: int = 2
+    validate_every: int = 5  # epochs
+    checkpoint_every: int = 1  # epochs
+    time_limit_min: float = 0.0  # > 0: stop (with a checkpoint) after this many minutes
+    # losses
+    score_weight: float = 0.2
+    path_weight: float = 1.0
+    svd_consistency_weight: float = 0.1
+    # augmentation (what a robot's clouds look like)
+    rotate_scene: bool = True  # about the vertical axis through the dough centroid
+    cloud_noise_m: float = 0.001  # Gaussian jitter of every observed point
+    max_partial_view: float = 0.2  # up to this share of a cloud removed on one side (a partial view)
+    reset_noise_m: float = 0.002  # jitter of G_path's reset-cloud input (it sees generated clouds at test)
+
+    def __post_init__(self):
+        check_range("epochs", self.epochs, 1, 1000000, integer=True)
+        check_range("batch_size", self.batch_size, 1, 4096, integer=True)
+        check_range("learning_rate", self.learning_rate, 0.0, 1.0, low_inclusive=False)
+        check_range("min_learning_rate", self.min_learning_rate, 0.0, self.learning_rate)
+        check_range("weight_decay", self.weight_decay, 0.0, 1.0)
+        check_range("seed", self.seed, 0, integer=True)
+        check_range("threads", self.threads, 1, 256, integer=True)
+        check_range("validate_every", self.validate_every, 1, integer=True)
+        check_range("checkpoint_every", self.checkpoint_every, 1, integer=True)
+        check_range("time_limit_min", self.time_limit_min, 0.0)
+        for name in ("score_weight", "path_weight", "svd_consistency_weight", "cloud_noise_m", "reset_noise_m"):
+            check_range(name, getattr(self, name), 0.0)
+        check_range("max_partial_view", self.max_partial_view, 0.0, 0.9)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict) -> TrainConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = set(values) - known
+        if unknown:
+            raise ConfigError(f"unknown training config fields {sorted(unknown)}")
+        return cls(**values)

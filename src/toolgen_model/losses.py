@@ -1,0 +1,81 @@
+"""Training losses and validation metrics of the three networks (model-frame units unless named _mm)."""
+
+from __future__ import annotations
+
+import torch
+from torch.nn import functional as F
+
+from toolgen_common.geometry import chamfer
+from toolgen_model.config import TrainConfig
+from toolgen_model.data import Batch
+from toolgen_model.networks import ToolGenNet
+from toolgen_model.procrustes import apply_motions, flows_to_motions
+
+PATH_SCALE = 10.0  # flows are ~0.1 model units per step; losses on 10x flows keep the terms comparable
+
+
+def losses(net: ToolGenNet, batch: Batch, train: TrainConfig, g: torch.Generator) -> dict[str, torch.Tensor]:
+    """{'reset', 'score', 'path', 'total'}: flow matching of G_reset, BCE of D_score over every training tool
+    (the demo's positive, the others negative), G_path's flow MSE plus TFN's SVD terms."""
+    B, T = batch.candidates.shape[:2]
+    scene = net.encode_scene(batch.dough, batch.goal)
+    tools = net.encode_tool(batch.candidates.flatten(0, 1)).view(B, T, -1)
+    own = tools[torch.arange(B), batch.positive]
+
+    logits = net.score_logits(scene[:, None].expand(-1, T, -1).flatten(0, 1), tools.flatten(0, 1)).view(B, T)
+    target = F.one_hot(batch.positive, T).float()
+    score = F.binary_cross_entropy_with_logits(logits, target)
+
+    condition = net.reset_condition(scene, own)
+    x1 = batch.reset
+    x0 = net.config.noise_std * torch.randn(x1.shape, generator=g)
+    t = torch.rand(B, generator=g)
+    xt = (1 - t[:, None, None]) * x0 + t[:, None, None] * x1
+    reset = F.mse_loss(net.reset_velocity(xt, t, condition), x1 - x0)
+
+    path = path_loss(net, batch, train, g)
+    total = reset + train.score_weight * score + train.path_weight * path
+    return {"reset": reset, "score": score, "path": path, "total": total}
+
+
+def path_loss(net: ToolGenNet, batch: Batch, train: TrainConfig, g: torch.Generator) -> torch.Tensor:
+    reset_in = batch.reset + (train.reset_noise_m * torch.randn(batch.reset.shape, generator=g)) / batch.radius.view(
+        -1, 1, 1
+    )
+    predicted = net.path_flows(batch.dough, reset_in, batch.goal) * PATH_SCALE
+    truth = batch.flows * PATH_SCALE
+    rigid = apply_motions(flows_to_motions(reset_in, predicted / PATH_SCALE), reset_in) - reset_in[:, None]
+    rigid = rigid * PATH_SCALE
+    return (
+        F.mse_loss(predicted, truth)
+        + F.mse_loss(rigid, truth)
+        + train.svd_consistency_weight * F.mse_loss(rigid, predicted)
+    )
+
+
+def symmetric_chamfer_m(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Mean of the two one-way mean nearest distances between clouds (..., N, 3) and (..., M, 3) -> (...)."""
+    return chamfer(a, b, two_way=True, squared=False) / 2
+
+
+@torch.no_grad()
+def validation_metrics(net: ToolGenNet, batch: Batch, truth_reset_m: torch.Tensor, truth_steps_m: torch.Tensor,
+                       g: torch.Generator) -> dict[str, float]:  # fmt: skip
+    """reset_chamfer_mm: a generated P^gen_0 against the true reset cloud; path_chamfer_mm: the trajectory G_path
+    generates from the true reset cloud against the true clouds, mean over steps; score_accuracy: the demo's tool
+    scores highest among the training tools. truth_*: world-frame clouds (B, M, 3) and (B, H, M, 3) [m]."""
+    from toolgen_model.scene import from_model
+
+    B, T = batch.candidates.shape[:2]
+    scene = net.encode_scene(batch.dough, batch.goal)
+    tools = net.encode_tool(batch.candidates.flatten(0, 1)).view(B, T, -1)
+    logits = net.score_logits(scene[:, None].expand(-1, T, -1).flatten(0, 1), tools.flatten(0, 1)).view(B, T)
+    accuracy = float((logits.argmax(1) == batch.positive).float().mean())
+    own = tools[torch.arange(B), batch.positive]
+    generated = net.sample_reset(net.reset_condition(scene, own), net.config.generated_points, g)
+    reset_mm = symmetric_chamfer_m(from_model(generated, batch.centre, batch.radius), truth_reset_m).mean() * 1e3
+    flows = net.path_flows(batch.dough, batch.reset, batch.goal)
+    moved = apply_motions(flows_to_motions(batch.reset, flows), batch.reset)
+    moved_m = from_model(moved.flatten(1, 2), batch.centre, batch.radius).view(moved.shape)
+    path_mm = symmetric_chamfer_m(moved_m, truth_steps_m).mean() * 1e3
+    return {"reset_chamfer_mm": float(reset_mm), "path_chamfer_mm": float(path_mm), "score_accuracy": accuracy}

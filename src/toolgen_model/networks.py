@@ -1,0 +1,114 @@
+"""The three ToolGen networks in one module (they share the scene and tool encoders):
+
+- D_score: score_logits(scene, tool) -> how well a tool suits the task the scene shows;
+- G_reset: a conditional flow-matching generator of P^gen_0, the tool's cloud at the reset pose: every point is
+  carried from Gaussian noise by a velocity field conditioned on the scene and the real tool (the points are
+  independent given the condition, as in PointFlow; trained by flow matching instead of a CNF likelihood);
+- G_path: per-point flow of the reset cloud for every step 1..H (a PointNet++ segmentation head on the scene
+  [dough, P^gen_0, goal]), which `procrustes.flows_to_motions` turns into rigid motions.
+All positions are in the model frame (`scene`); flows are cumulative from the reset cloud.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from toolgen_model.config import ModelConfig
+from toolgen_model.pointnet2 import PointNet2Encoder, PointNet2Segmentation, PointNetEncoder, mlp
+from toolgen_model.scene import labels
+
+TIME_FREQUENCIES = 8
+
+
+def time_features(t: torch.Tensor) -> torch.Tensor:
+    """t (B,) in [0, 1] -> (B, 2 * TIME_FREQUENCIES) sines and cosines."""
+    freqs = math.pi * 2.0 ** torch.arange(TIME_FREQUENCIES, dtype=t.dtype, device=t.device)
+    angles = t[:, None] * freqs
+    return torch.cat([angles.sin(), angles.cos()], dim=-1)
+
+
+class VelocityField(nn.Module):
+    """v(x, t | c): residual per-point MLP modulated (FiLM) by the condition and the time.
+    x (B, N, 3), t (B,), condition (B, C) -> (B, N, 3)."""
+
+    def __init__(self, condition_width: int, width: int, layers: int):
+        super().__init__()
+        self.width, self.n_layers = width, layers
+        self.input = nn.Linear(3, width)
+        self.film = nn.Linear(condition_width + 2 * TIME_FREQUENCIES, 2 * width * layers)
+        self.layers = nn.ModuleList(nn.Linear(width, width) for _ in range(layers))
+        self.output = nn.Linear(width, 3)
+
+    def forward(self, x: torch.Tensor, t: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
+        film = self.film(torch.cat([condition, time_features(t)], dim=-1))
+        film = film.view(x.shape[0], self.n_layers, 2, 1, self.width)
+        h = self.input(x)
+        for i, layer in enumerate(self.layers):
+            h = h + nn.functional.silu(layer(nn.functional.silu(h)) * (1 + film[:, i, 0]) + film[:, i, 1])
+        return self.output(nn.functional.silu(h))
+
+
+class ToolGenNet(nn.Module):
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        self.config = config
+        self.scene_encoder = PointNet2Encoder(2, config.scene_width)
+        self.tool_encoder = PointNetEncoder(config.tool_width)
+        joint = config.scene_width + config.tool_width
+        self.score_head = mlp([joint, 128, 64, 1], last_activation=False)
+        self.condition = mlp([joint, config.condition_width, config.condition_width], last_activation=False)
+        self.velocity = VelocityField(config.condition_width, config.velocity_width, config.velocity_layers)
+        self.path_encoder = PointNet2Segmentation(3, config.path_width)
+        self.path_head = mlp([config.path_width, config.path_width, 3 * config.horizon], last_activation=False)
+
+    # ---------------------------------------------------------------- encoders
+    def encode_scene(self, dough: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """dough (B, Nd, 3), goal (B, Ng, 3), model frame -> (B, scene_width)."""
+        xyz = torch.cat([dough, goal], 1)
+        return self.scene_encoder(xyz, labels((dough.shape[1], goal.shape[1]), xyz.shape[0]))
+
+    def encode_tool(self, tool: torch.Tensor) -> torch.Tensor:
+        """Canonicalised tool clouds (B, Nt, 3) -> (B, tool_width)."""
+        return self.tool_encoder(tool)
+
+    # ---------------------------------------------------------------- D_score
+    def score_logits(self, scene: torch.Tensor, tool: torch.Tensor) -> torch.Tensor:
+        """scene (B, S) with tool features (B, T) -> logits (B,); sigmoid is the score in [0, 1]."""
+        return self.score_head(torch.cat([scene, tool], -1)).squeeze(-1)
+
+    # ---------------------------------------------------------------- G_reset
+    def reset_condition(self, scene: torch.Tensor, tool: torch.Tensor) -> torch.Tensor:
+        return self.condition(torch.cat([scene, tool], -1))
+
+    def reset_velocity(self, x: torch.Tensor, t: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
+        return self.velocity(x, t, condition)
+
+    @torch.no_grad()
+    def sample_reset(
+        self, condition: torch.Tensor, n_points: int, generator: torch.Generator | None = None, steps: int = 0
+    ) -> torch.Tensor:
+        """P^gen_0 for each condition (B, C) -> (B, n_points, 3), model frame: Heun integration of the velocity
+        field from Gaussian noise (std config.noise_std) over `steps` (default config.sampling_steps)."""
+        steps = steps or self.config.sampling_steps
+        B = condition.shape[0]
+        x = self.config.noise_std * torch.randn(B, n_points, 3, generator=generator, dtype=condition.dtype)
+        dt = 1.0 / steps
+        for k in range(steps):
+            t = torch.full((B,), k * dt, dtype=x.dtype)
+            v = self.velocity(x, t, condition)
+            v_next = self.velocity(x + dt * v, t + dt, condition)
+            x = x + 0.5 * dt * (v + v_next)
+        return x
+
+    # ---------------------------------------------------------------- G_path
+    def path_flows(self, dough: torch.Tensor, tool: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """Cumulative per-point flows (B, H, Nt, 3) of the tool cloud (B, Nt, 3) at the reset pose, given the
+        dough and goal (model frame)."""
+        xyz = torch.cat([dough, tool, goal], 1)
+        B, Nd, Nt = xyz.shape[0], dough.shape[1], tool.shape[1]
+        query = torch.arange(Nd, Nd + Nt)[None].expand(B, -1)
+        features = self.path_encoder(xyz, labels((Nd, Nt, goal.shape[1]), B), query)
+        return self.path_head(features).view(B, Nt, self.config.horizon, 3).transpose(1, 2)

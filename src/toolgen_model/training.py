@@ -1,0 +1,200 @@
+"""Training of the three networks together from a demo dataset, resumable.
+
+Run folder: last.pt (weights + optimiser + generator + history, written every `checkpoint_every` epochs),
+model.pt (the best weights by validation Chamfer, a model checkpoint the planner loads), history.json (per-epoch
+losses and validation figures) and curves.png. `resume` continues from last.pt with the same configs.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from toolgen_common.dataset import load_dataset, load_manifest
+from toolgen_model.checkpoint import CheckpointError, read_checkpoint, save_model
+from toolgen_model.config import ModelConfig, TrainConfig
+from toolgen_model.data import DemoTensors, demo_tensors, make_batch
+from toolgen_model.losses import losses, validation_metrics
+from toolgen_model.networks import ToolGenNet
+
+VALIDATION_SEED = 12345
+
+
+@dataclass
+class TrainingRun:
+    out: Path
+    history: list[dict]
+    best: dict | None
+    minutes: float
+
+
+def git_commit() -> str:
+    try:
+        root = Path(__file__).resolve().parents[2]
+        return subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, timeout=10).stdout.strip() or "unknown"  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def validate(net: ToolGenNet, data: DemoTensors, train: TrainConfig) -> dict[str, float]:
+    """Validation losses (unaugmented) and metrics on every demo of `data`, with a fixed generator."""
+    g = torch.Generator().manual_seed(VALIDATION_SEED)
+    net.eval()
+    index = torch.arange(len(data))
+    batch = make_batch(data, index, net.config, None, g)
+    with torch.no_grad():
+        values = {f"val_{k}": float(v) for k, v in losses(net, batch, train, g).items()}
+    values |= validation_metrics(net, batch, data.tool_steps[:, 0], data.tool_steps[:, 1:], g)
+    net.train()
+    return values
+
+
+def _learning_rate(train: TrainConfig, step: int, total: int) -> float:
+    progress = min(1.0, step / max(1, total))
+    return train.min_learning_rate + 0.5 * (train.learning_rate - train.min_learning_rate) * (
+        1 + math.cos(math.pi * progress)
+    )
+
+
+def plot_curves(history: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    epochs = [h["epoch"] for h in history]
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    for key in ("reset", "score", "path"):
+        axes[0].plot(epochs, [h[key] for h in history], label=f"train {key}")
+    val = [h for h in history if "val_total" in h]
+    for key in ("reset", "score", "path"):
+        axes[0].plot([h["epoch"] for h in val], [h[f"val_{key}"] for h in val], "--", label=f"val {key}")
+    axes[0].set_yscale("log")
+    axes[0].set_title("losses")
+    for key in ("reset_chamfer_mm", "path_chamfer_mm"):
+        axes[1].plot([h["epoch"] for h in val], [h[key] for h in val], "o-", label=key)
+    axes[1].set_title("validation Chamfer [mm]")
+    axes[2].plot([h["epoch"] for h in val], [h["score_accuracy"] for h in val], "o-")
+    axes[2].set_title("D_score accuracy (validation)")
+    for ax in axes:
+        ax.set_xlabel("epoch")
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def train(
+    data_dir: str | Path,
+    out_dir: str | Path,
+    model_config: ModelConfig | None = None,
+    train_config: TrainConfig | None = None,
+    resume: bool = False,
+    log=None,
+) -> TrainingRun:
+    """Train on the 'train' split of `data_dir`, validate on its 'test' split; see the module docstring."""
+    log = log or (lambda line: print(line, file=sys.stderr, flush=True))
+    model_config, train_config = model_config or ModelConfig(), train_config or TrainConfig()
+    out = Path(out_dir)
+    last_path = out / "last.pt"
+    torch.set_num_threads(train_config.threads)
+    manifest = load_manifest(data_dir)
+    train_demos, val_demos = load_dataset(data_dir, "train"), load_dataset(data_dir, "test")
+    data = demo_tensors(train_demos)
+    val_data = demo_tensors(val_demos, data.tool_names) if val_demos else None
+
+    torch.manual_seed(train_config.seed)
+    net = ToolGenNet(model_config)
+    optimiser = torch.optim.AdamW(net.parameters(), lr=train_config.learning_rate,
+                                  weight_decay=train_config.weight_decay)  # fmt: skip
+    g = torch.Generator().manual_seed(train_config.seed)
+    history: list[dict] = []
+    best: dict | None = None
+    start_epoch, elapsed_before = 0, 0.0
+    if resume and last_path.is_file():
+        state = read_checkpoint(last_path)
+        same = {k: v for k, v in train_config.to_dict().items() if k != "time_limit_min"}
+        if state["model_config"] != model_config.to_dict() or {
+            k: v for k, v in state["train_config"].items() if k != "time_limit_min"
+        } != same:
+            raise CheckpointError(f"{last_path}: was trained with other configs; resume with the same ones")
+        net.load_state_dict(state["state_dict"])
+        optimiser.load_state_dict(state["optimiser"])
+        g.set_state(state["generator"])
+        history, best = state["history"], state["best"]
+        start_epoch, elapsed_before = state["epoch"], state["elapsed_s"]
+        log(f"[train] resuming {last_path} at epoch {start_epoch}")
+    elif resume:
+        log(f"[train] nothing to resume in {out}; starting")
+    out.mkdir(parents=True, exist_ok=True)
+
+    n = len(data)
+    steps_per_epoch = math.ceil(n / train_config.batch_size)
+    total_steps = steps_per_epoch * train_config.epochs
+    metadata = {
+        "data": str(data_dir), "train_demos": n, "validation_demos": len(val_demos),
+        "tasks": sorted(set(data.tasks)), "tool_names": list(data.tool_names), "profile": manifest.get("profile"),
+        "train_config": train_config.to_dict(), "commit": git_commit(),
+    }  # fmt: skip
+    log(f"[train] {n} training / {len(val_demos)} validation demos, tools {data.tool_names}, "
+        f"{steps_per_epoch} steps per epoch, {train_config.epochs} epochs")  # fmt: skip
+    started = time.perf_counter()
+    net.train()
+    epoch = start_epoch
+    for epoch in range(start_epoch, train_config.epochs):
+        sums: dict[str, float] = {}
+        order = torch.randperm(n, generator=g)
+        for k in range(steps_per_epoch):
+            step = epoch * steps_per_epoch + k
+            for group in optimiser.param_groups:
+                group["lr"] = _learning_rate(train_config, step, total_steps)
+            batch = make_batch(data, order[k * train_config.batch_size : (k + 1) * train_config.batch_size],
+                               model_config, train_config, g)  # fmt: skip
+            terms = losses(net, batch, train_config, g)
+            optimiser.zero_grad(set_to_none=True)
+            terms["total"].backward()
+            torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+            optimiser.step()
+            for key, value in terms.items():
+                sums[key] = sums.get(key, 0.0) + float(value)
+        elapsed = elapsed_before + time.perf_counter() - started
+        record = {"epoch": epoch + 1, "elapsed_s": round(elapsed, 1), "lr": optimiser.param_groups[0]["lr"]}
+        record |= {key: value / steps_per_epoch for key, value in sums.items()}
+        last_epoch = epoch + 1 == train_config.epochs
+        out_of_time = train_config.time_limit_min > 0 and elapsed > 60 * train_config.time_limit_min
+        if val_data is not None and ((epoch + 1) % train_config.validate_every == 0 or last_epoch or out_of_time):
+            record |= validate(net, val_data, train_config)
+            figure = record["reset_chamfer_mm"] + record["path_chamfer_mm"]
+            if best is None or figure < best["reset_chamfer_mm"] + best["path_chamfer_mm"]:
+                best = dict(record)
+                save_model(out / "model.pt", net, metadata | {"validation": best, "epoch": epoch + 1})
+        history.append(record)
+        done = epoch + 1 - start_epoch
+        eta = (elapsed - elapsed_before) / done * (train_config.epochs - epoch - 1)
+        shown = " ".join(f"{k} {v:.4g}" for k, v in record.items() if k not in ("epoch", "elapsed_s", "lr"))
+        log(f"[train] epoch {epoch + 1}/{train_config.epochs} {shown} | {elapsed / 60:.1f} min, "
+            f"ETA {eta / 60:.1f} min")  # fmt: skip
+        if (epoch + 1) % train_config.checkpoint_every == 0 or last_epoch or out_of_time:
+            save_model(last_path, net, metadata, {
+                "train_config": train_config.to_dict(), "optimiser": optimiser.state_dict(),
+                "generator": g.get_state(), "history": history, "best": best, "epoch": epoch + 1,
+                "elapsed_s": elapsed,
+            })  # fmt: skip
+            (out / "history.json").write_text(json.dumps(history, indent=1) + "\n")
+            plot_curves(history, out / "curves.png")
+        if out_of_time:
+            log(f"[train] time limit of {train_config.time_limit_min} min reached after epoch {epoch + 1}")
+            break
+    if val_data is None:
+        save_model(out / "model.pt", net, metadata | {"epoch": epoch + 1})
+    minutes = (elapsed_before + time.perf_counter() - started) / 60
+    return TrainingRun(out, history, best, minutes)

@@ -1,0 +1,173 @@
+"""The ToolGen planner without ROS (paper Alg. 1 with the learned models): the node wraps `ToolGenPlanner.plan`.
+
+Inputs (metres): the dough P^o and the goal P^g in the dough frame, and one or more tool clouds, each in its own
+tool frame; clouds of any size are resampled to the model's sizes. Steps and their timing keys:
+  score_s           D_score rates every candidate tool; the best is used (one tool: it is scored and used)
+  reset_generate_s  G_reset draws `reset_samples` clouds P^gen_0 of that tool at the reset pose
+  reset_align_s     the real tool is aligned coarsely to each; the sample it fits best is kept and aligned in
+                    full (J_reset) -> T_0
+  path_generate_s   G_path's per-point flows of P^gen_0, a weighted SVD per step -> P^gen_1..H
+  path_align_s      the real tool is aligned along P^gen_1..H (J_delta) -> T_1..T_H
+Outputs: poses of the chosen tool cloud's frame in the dough frame (`Plan`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+
+from toolgen_common.points import check_points
+from toolgen_model.checkpoint import load_model
+from toolgen_model.networks import ToolGenNet
+from toolgen_model.procrustes import apply_motions, flows_to_motions
+from toolgen_model.scene import canonical_tool, resample, scene_frame, to_model
+from toolgen_planner.config import PlannerConfig
+from toolgen_planner.pose_optimisation import align_reset, align_tool
+
+STAGES = ("score_s", "reset_generate_s", "reset_align_s", "path_generate_s", "path_align_s")
+
+
+@dataclass
+class Plan:
+    """reset_pose (4, 4); delta_poses (H, 4, 4) world-frame with X_t = T_t X_{t-1}; tool_poses (H+1, 4, 4);
+    generated (H+1, M, 3) P^gen_0..H [m, dough frame]; scores: D_score of each candidate in [0, 1];
+    reset_fit_m: CD(P^gen_0 -> T P^tool) of every reset sample after the coarse ranking alignment (the kept one
+    is `reset_sample`; it is then aligned in full: reset_cost)."""
+
+    chosen_tool: int
+    scores: list[float]
+    reset_pose: np.ndarray
+    delta_poses: np.ndarray
+    tool_poses: np.ndarray
+    generated: np.ndarray
+    reset_sample: int
+    reset_fit_m: list[float]
+    reset_cost: float
+    delta_cost: float
+    task: str
+    timings: dict[str, float]
+
+    def to_json(self, include_clouds: bool = True) -> dict:
+        """The keys of `toolgen align`'s poses.json plus the generated clouds, the chosen tool and timings."""
+        out = {
+            "frame": "dough; poses map tool-frame points into the dough frame",
+            "reset_pose": self.reset_pose.tolist(),
+            "delta_poses": self.delta_poses.tolist(),
+            "tool_poses": self.tool_poses.tolist(),
+            "chosen_tool": self.chosen_tool,
+            "scores": self.scores,
+            "task": self.task,
+            "reset_sample": self.reset_sample,
+            "reset_fit_mm": [round(f * 1e3, 3) for f in self.reset_fit_m],
+            "costs": {"reset": self.reset_cost, "delta": self.delta_cost},
+            "timings_s": self.timings,
+        }
+        if include_clouds:
+            out["generated_clouds"] = self.generated.round(5).tolist()
+        return out
+
+
+class ToolGenPlanner:
+    def __init__(self, net: ToolGenNet, metadata: dict, config: PlannerConfig | None = None):
+        self.net, self.metadata = net.eval(), metadata
+        self.config = config or PlannerConfig()
+
+    @classmethod
+    def load(cls, config: PlannerConfig | None = None) -> ToolGenPlanner:
+        """Load config.weights; raises toolgen_model.checkpoint.CheckpointError naming the file and problem."""
+        config = config or PlannerConfig()
+        torch.set_num_threads(config.threads)
+        net, metadata = load_model(config.weights)
+        return cls(net, metadata, config)
+
+    def plan(
+        self,
+        observation,
+        goal,
+        tools,
+        task: str = "",
+        seed: int = 0,
+        num_reset_inits: int = 0,
+        lambda_collision: float = 0.0,
+        lambda_regularisation: float = 0.0,
+    ) -> Plan:
+        """See the module docstring. 0 for seed, num_reset_inits and the lambdas means the configured default.
+        `task` is not an input of the networks (one model serves every task; the dough and goal show which):
+        it is reported with the plan."""
+        config, net, model = self.config, self.net, self.net.config
+        seed = seed or config.seed
+        pose_config = replace(
+            config.pose_opt, seed=seed,
+            **({"num_reset_inits": num_reset_inits} if num_reset_inits > 0 else {}),
+            **({"lambda_collision": lambda_collision} if lambda_collision > 0 else {}),
+            **({"lambda_regularisation": lambda_regularisation} if lambda_regularisation > 0 else {}),
+        )  # fmt: skip
+        observation = check_points(np.asarray(observation), "observation")
+        goal = check_points(np.asarray(goal), "goal")
+        tools = [check_points(np.asarray(t), f"tool {i}") for i, t in enumerate(tools)]
+        if not tools:
+            raise ValueError("no tool cloud given")
+        rng, g = np.random.default_rng(seed), torch.Generator().manual_seed(seed)
+        timings: dict[str, float] = {}
+        clock = time.perf_counter()
+
+        def lap(key: str) -> None:
+            nonlocal clock
+            now = time.perf_counter()
+            timings[key], clock = now - clock, now
+
+        with torch.no_grad():
+            dough = torch.from_numpy(resample(observation, model.dough_points, rng))[None]
+            goal_t = torch.from_numpy(resample(goal, model.goal_points, rng))[None]
+            centre, radius = scene_frame(dough, goal_t)
+            dough, goal_t = to_model(dough, centre, radius), to_model(goal_t, centre, radius)
+            scene = net.encode_scene(dough, goal_t)
+            clouds = torch.stack([torch.from_numpy(resample(t, model.tool_points, rng)) for t in tools])
+            features = net.encode_tool(canonical_tool(clouds, radius.expand(len(tools))))
+            scores = torch.sigmoid(net.score_logits(scene.expand(len(tools), -1), features))
+            chosen = int(scores.argmax())
+            lap("score_s")
+
+            K = config.reset_samples
+            condition = net.reset_condition(scene, features[chosen : chosen + 1]).expand(K, -1)
+            samples = net.sample_reset(condition, model.generated_points, g, config.sampling_steps)
+            samples_m = (samples * radius + centre).numpy()
+            lap("reset_generate_s")
+
+        tool = tools[chosen]
+        if K == 1:
+            fits, best = [], 0
+        else:
+            coarse = replace(pose_config, num_reset_inits=config.rank_inits, fast_min_inits=config.rank_inits,
+                             fast_points=config.rank_points, fast_refine_iters=0, fast_final_iters=0)  # fmt: skip
+            fits = [align_reset(tool, observation, samples_m[k], coarse).fit_cost for k in range(K)]
+            best = int(np.argmin(fits))
+        reset = align_reset(tool, observation, samples_m[best], pose_config)
+        lap("reset_align_s")
+
+        with torch.no_grad():
+            start = samples[best : best + 1]
+            moved = apply_motions(flows_to_motions(start, net.path_flows(dough, start, goal_t)), start)[0]
+            generated = (torch.cat([start, moved]) * radius + centre).numpy()
+            lap("path_generate_s")
+
+        result = align_tool(tool, observation, generated, pose_config, reset_pose=reset.pose)
+        lap("path_align_s")
+        timings["total_s"] = sum(timings[k] for k in STAGES)
+        return Plan(
+            chosen_tool=chosen,
+            scores=[round(float(s), 4) for s in scores],
+            reset_pose=result.reset_pose,
+            delta_poses=result.delta_poses,
+            tool_poses=result.tool_poses,
+            generated=generated,
+            reset_sample=best,
+            reset_fit_m=fits or [reset.fit_cost],
+            reset_cost=result.reset_cost,
+            delta_cost=result.delta_cost,
+            task=task,
+            timings=timings,
+        )
