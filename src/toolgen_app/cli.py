@@ -7,6 +7,7 @@ toolgen train                        train ToolGen's networks (toolgen_model/cli
 toolgen perceive | clouds ...        perception (toolgen_perception/cli.py)
 toolgen execute --dry-run            the executor (toolgen_executor/cli.py)
 toolgen sim ... | demos ...          the simulator and demonstrations (toolgen_sim_bridge/cli.py)
+toolgen eval                         ToolGen and references in the simulator (toolgen_eval/cli.py)
 toolgen bench TARGET                 benchmarks that print JSON (each role adds its targets)
 toolgen demo                         the main job (`make demo`)
 
@@ -22,13 +23,14 @@ import sys
 
 from toolgen_common.cli_support import report_failure
 from toolgen_common.launcher import run_node_module
+from toolgen_eval import cli as eval_cli
 from toolgen_executor import cli as executor_cli
 from toolgen_model import cli as model_cli
 from toolgen_perception import cli as perception_cli
 from toolgen_planner import cli as planner_cli
 from toolgen_sim_bridge import cli as sim_bridge_cli
 
-ROLE_CLIS = (planner_cli, model_cli, perception_cli, executor_cli, sim_bridge_cli)
+ROLE_CLIS = (planner_cli, model_cli, perception_cli, executor_cli, sim_bridge_cli, eval_cli)
 
 
 def _cmd_launch(args) -> int:

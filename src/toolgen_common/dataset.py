@@ -180,3 +180,26 @@ def write_manifest(root: str | Path, demos: list[tuple[str, int, int]], **metada
     path = Path(root) / "manifest.json"
     path.write_text(json.dumps(manifest, indent=1) + "\n")
     return path
+
+
+EXAMPLE_CLOUDS = ("observation", "goal", "tool")
+
+
+def export_examples(root: str | Path, out_dir: str | Path, index: int = 9) -> list[Path]:
+    """Planner inputs from one held-out demo per task (`index`, a test-split index): <task>_observation.npy
+    (P^o) and <task>_goal.npy (P^g), dough frame (origin at the dough centroid on the table, z up), and
+    <task>_tool.npy, the training tool in its own frame [m]. For `toolgen generate` and `toolgen bench plan`."""
+    if split_of(index) != "test":
+        raise DatasetError(f"demo index {index} is a training demo; examples come from the test split")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for task in TASKS:
+        demo = load_demo(demo_path(Path(root), task, index))
+        origin = np.array([*demo.dough_initial[:, :2].mean(0), 0.0], dtype=np.float32)
+        clouds = {"observation": demo.dough_initial - origin, "goal": demo.goal - origin, "tool": demo.tool_points}
+        for name in EXAMPLE_CLOUDS:
+            path = out / f"{task}_{name}.npy"
+            np.save(path, clouds[name].astype(np.float32))
+            written.append(path)
+    return written

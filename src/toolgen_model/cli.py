@@ -33,8 +33,13 @@ def _cmd_train(args) -> int:
 
     model_config, train_config = load_configs(args.config, args.epochs, args.time_limit_min, args.seed)
     run = train(args.data, args.out, model_config, train_config, resume=args.resume)
-    print(json.dumps({"out": str(run.out), "minutes": round(run.minutes, 1), "epochs": len(run.history),
-                      "best": run.best}, indent=1))  # fmt: skip
+    report = {"out": str(run.out), "minutes": round(run.minutes, 1), "epochs": len(run.history), "best": run.best}
+    if args.ship:
+        from toolgen_model.model_card import ship
+
+        weights, card = ship(run.out, args.ship)
+        report |= {"shipped": str(weights), "model_card": str(card)}
+    print(json.dumps(report, indent=1))
     return EXIT_OK
 
 
@@ -47,4 +52,5 @@ def register(commands, bench) -> None:
     p.add_argument("--time-limit-min", type=float, help="stop with a checkpoint after this many minutes")
     p.add_argument("--seed", type=int, help=f"default {config_default(TrainConfig, 'seed')}")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt (same configs)")
+    p.add_argument("--ship", help="then copy the best weights here (e.g. data/weights/toolgen.pt) with a model card")
     p.set_defaults(func=_cmd_train)

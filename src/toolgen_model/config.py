@@ -5,7 +5,9 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields
 
 from toolgen_common import HORIZON
-from toolgen_common.validation import ConfigError, check_range
+from toolgen_common.validation import ConfigError, check_choice, check_range
+
+RESET_SOURCES = ("tool", "gaussian")
 
 
 @dataclass(frozen=True)
@@ -24,12 +26,18 @@ class ModelConfig:
     velocity_width: int = 256  # G_reset's per-point velocity field
     velocity_layers: int = 4
     path_width: int = 128  # G_path's per-point feature
-    noise_std: float = 0.5  # std of the flow-matching source distribution (model units)
+    # G_reset's flow-matching source: "tool" carries the real tool's canonicalised points (plus Gaussian jitter of
+    # noise_std) to the reset pose; "gaussian" starts from N(0, noise_std^2) as PointFlow does. Measured on roll
+    # demos (README, "G_reset: choosing the generator"): "tool" learns the reset cloud far faster on this CPU.
+    reset_source: str = "tool"
+    noise_std: float = 0.05  # model units
     sampling_steps: int = 10  # Heun steps from noise to a tool cloud
 
     def __post_init__(self):
         for f in fields(self):
-            if f.name == "noise_std":
+            if f.name == "reset_source":
+                check_choice(f.name, self.reset_source, RESET_SOURCES)
+            elif f.name == "noise_std":
                 check_range(f.name, self.noise_std, 0.0, 10.0, low_inclusive=False)
             else:
                 check_range(f.name, getattr(self, f.name), 1, 100000, integer=True)

@@ -27,6 +27,7 @@ class DemoTensors:
     dough: torch.Tensor  # (D, P, 3)
     goal: torch.Tensor  # (D, P, 3)
     tool_steps: torch.Tensor  # (D, H+1, M, 3) the tool cloud at X_0..X_H
+    tool_points: torch.Tensor  # (D, M, 3) each demo's tool cloud, tool frame (tool_steps[:, t, m] is point m moved)
     tool_index: torch.Tensor  # (D,) into tools
     tools: torch.Tensor  # (T, M, 3)
     tool_names: tuple[str, ...]
@@ -57,6 +58,7 @@ def demo_tensors(demos: list[Demo], tool_names: tuple[str, ...] | None = None) -
         dough=torch.from_numpy(np.stack([d.dough_initial for d in demos])).float(),
         goal=torch.from_numpy(np.stack([d.goal for d in demos])).float(),
         tool_steps=torch.from_numpy(np.stack(steps)).float(),
+        tool_points=torch.from_numpy(np.stack([d.tool_points for d in demos])).float(),
         tool_index=torch.tensor([names.index(d.tool) for d in demos]),
         tools=torch.from_numpy(np.stack([clouds[n] for n in names if n in clouds])).float(),
         tool_names=names,
@@ -67,7 +69,8 @@ def demo_tensors(demos: list[Demo], tool_names: tuple[str, ...] | None = None) -
 @dataclass
 class Batch:
     """Model-frame inputs and targets. candidates: every training tool as D_score sees it (B, T, Nt, 3);
-    tool: the demo's own tool (B, Nt, 3); reset (B, Ng, 3) and flows (B, H, Ng, 3) the targets."""
+    tool: the demo's own tool (B, Nt, 3); reset (B, Ng, 3) and flows (B, H, Ng, 3) the targets; source (B, Ng, 3):
+    the reset target's points on the canonicalised real tool (point i of source is point i of reset)."""
 
     dough: torch.Tensor
     goal: torch.Tensor
@@ -76,6 +79,7 @@ class Batch:
     positive: torch.Tensor  # (B,) index of the demo's tool among the candidates
     reset: torch.Tensor
     flows: torch.Tensor
+    source: torch.Tensor
     centre: torch.Tensor  # (B, 3) [m]
     radius: torch.Tensor  # (B,) [m]
 
@@ -136,6 +140,9 @@ def make_batch(
     target_index = torch.rand(B, M, generator=g).argsort(1)[:, : model.generated_points]
     target = torch.gather(steps, 2, target_index[:, None, :, None].expand(-1, steps.shape[1], -1, 3))
     reset = to_model(target[:, 0], centre, radius)
+    own = torch.gather(data.tool_points[index], 1, target_index[..., None].expand(-1, -1, 3))
+    own = own @ random_rotations(B, g).transpose(1, 2) if train is not None else own
+    source = canonical_tool(own + noise * torch.randn(own.shape, generator=g), radius)
     flows = (target[:, 1:] - target[:, :1]) / radius.view(B, 1, 1, 1)
 
     T = len(data.tools)
@@ -152,6 +159,7 @@ def make_batch(
         positive=positive,
         reset=reset,
         flows=flows,
+        source=source,
         centre=centre,
         radius=radius,
     )

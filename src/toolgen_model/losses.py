@@ -28,7 +28,7 @@ def losses(net: ToolGenNet, batch: Batch, train: TrainConfig, g: torch.Generator
 
     condition = net.reset_condition(scene, own)
     x1 = batch.reset
-    x0 = net.config.noise_std * torch.randn(x1.shape, generator=g)
+    x0 = net.reset_source(batch.source, g)
     t = torch.rand(B, generator=g)
     xt = (1 - t[:, None, None]) * x0 + t[:, None, None] * x1
     reset = F.mse_loss(net.reset_velocity(xt, t, condition), x1 - x0)
@@ -72,7 +72,7 @@ def validation_metrics(net: ToolGenNet, batch: Batch, truth_reset_m: torch.Tenso
     logits = net.score_logits(scene[:, None].expand(-1, T, -1).flatten(0, 1), tools.flatten(0, 1)).view(B, T)
     accuracy = float((logits.argmax(1) == batch.positive).float().mean())
     own = tools[torch.arange(B), batch.positive]
-    generated = net.sample_reset(net.reset_condition(scene, own), net.config.generated_points, g)
+    generated = net.sample_reset(net.reset_condition(scene, own), batch.source, g)
     reset_mm = symmetric_chamfer_m(from_model(generated, batch.centre, batch.radius), truth_reset_m).mean() * 1e3
     flows = net.path_flows(batch.dough, batch.reset, batch.goal)
     moved = apply_motions(flows_to_motions(batch.reset, flows), batch.reset)

@@ -2,8 +2,9 @@
 
 - D_score: score_logits(scene, tool) -> how well a tool suits the task the scene shows;
 - G_reset: a conditional flow-matching generator of P^gen_0, the tool's cloud at the reset pose: every point is
-  carried from Gaussian noise by a velocity field conditioned on the scene and the real tool (the points are
-  independent given the condition, as in PointFlow; trained by flow matching instead of a CNF likelihood);
+  carried by a velocity field conditioned on the scene and the real tool (the points are independent given the
+  condition, as in PointFlow; trained by flow matching instead of a CNF likelihood) from a source sample: the real
+  tool's canonicalised points jittered by noise_std (reset_source "tool") or Gaussian noise ("gaussian");
 - G_path: per-point flow of the reset cloud for every step 1..H (a PointNet++ segmentation head on the scene
   [dough, P^gen_0, goal]), which `procrustes.flows_to_motions` turns into rigid motions.
 All positions are in the model frame (`scene`); flows are cumulative from the reset cloud.
@@ -86,15 +87,21 @@ class ToolGenNet(nn.Module):
     def reset_velocity(self, x: torch.Tensor, t: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
         return self.velocity(x, t, condition)
 
+    def reset_source(self, tool_points: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """A source sample x0 (B, N, 3) for the canonicalised real-tool points (B, N, 3) of the generated cloud."""
+        noise = self.config.noise_std * torch.randn(tool_points.shape, generator=generator, dtype=tool_points.dtype)
+        return noise if self.config.reset_source == "gaussian" else tool_points + noise
+
     @torch.no_grad()
     def sample_reset(
-        self, condition: torch.Tensor, n_points: int, generator: torch.Generator | None = None, steps: int = 0
-    ) -> torch.Tensor:
-        """P^gen_0 for each condition (B, C) -> (B, n_points, 3), model frame: Heun integration of the velocity
-        field from Gaussian noise (std config.noise_std) over `steps` (default config.sampling_steps)."""
+        self, condition: torch.Tensor, tool_points: torch.Tensor, generator: torch.Generator | None = None,
+        steps: int = 0,
+    ) -> torch.Tensor:  # fmt: skip
+        """P^gen_0 for each condition (B, C) -> (B, N, 3), model frame: Heun integration of the velocity field from
+        a source sample of the canonicalised tool points (B, N, 3) over `steps` (default config.sampling_steps)."""
         steps = steps or self.config.sampling_steps
         B = condition.shape[0]
-        x = self.config.noise_std * torch.randn(B, n_points, 3, generator=generator, dtype=condition.dtype)
+        x = self.reset_source(tool_points, generator)
         dt = 1.0 / steps
         for k in range(steps):
             t = torch.full((B,), k * dt, dtype=x.dtype)

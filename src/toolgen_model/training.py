@@ -123,9 +123,10 @@ def train(
     if resume and last_path.is_file():
         state = read_checkpoint(last_path)
         same = {k: v for k, v in train_config.to_dict().items() if k != "time_limit_min"}
-        if state["model_config"] != model_config.to_dict() or {
-            k: v for k, v in state["train_config"].items() if k != "time_limit_min"
-        } != same:
+        if (
+            state["model_config"] != model_config.to_dict()
+            or {k: v for k, v in state["train_config"].items() if k != "time_limit_min"} != same
+        ):
             raise CheckpointError(f"{last_path}: was trained with other configs; resume with the same ones")
         net.load_state_dict(state["state_dict"])
         optimiser.load_state_dict(state["optimiser"])
@@ -143,7 +144,7 @@ def train(
     metadata = {
         "data": str(data_dir), "train_demos": n, "validation_demos": len(val_demos),
         "tasks": sorted(set(data.tasks)), "tool_names": list(data.tool_names), "profile": manifest.get("profile"),
-        "train_config": train_config.to_dict(), "commit": git_commit(),
+        "train_config": train_config.to_dict(), "commit": git_commit(), "command": " ".join(["toolgen", *sys.argv[1:]]),
     }  # fmt: skip
     log(f"[train] {n} training / {len(val_demos)} validation demos, tools {data.tool_names}, "
         f"{steps_per_epoch} steps per epoch, {train_config.epochs} epochs")  # fmt: skip
@@ -165,7 +166,7 @@ def train(
             torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
             optimiser.step()
             for key, value in terms.items():
-                sums[key] = sums.get(key, 0.0) + float(value)
+                sums[key] = sums.get(key, 0.0) + float(value.detach())
         elapsed = elapsed_before + time.perf_counter() - started
         record = {"epoch": epoch + 1, "elapsed_s": round(elapsed, 1), "lr": optimiser.param_groups[0]["lr"]}
         record |= {key: value / steps_per_epoch for key, value in sums.items()}
@@ -176,7 +177,10 @@ def train(
             figure = record["reset_chamfer_mm"] + record["path_chamfer_mm"]
             if best is None or figure < best["reset_chamfer_mm"] + best["path_chamfer_mm"]:
                 best = dict(record)
-                save_model(out / "model.pt", net, metadata | {"validation": best, "epoch": epoch + 1})
+                minutes = elapsed / 60
+                progress = {"epochs_done": epoch + 1, "steps_done": (epoch + 1) * steps_per_epoch, "minutes": minutes,
+                            "steps_per_s": (epoch + 1) * steps_per_epoch / elapsed}  # fmt: skip
+                save_model(out / "model.pt", net, metadata | progress | {"validation": best, "epoch": epoch + 1})
         history.append(record)
         done = epoch + 1 - start_epoch
         eta = (elapsed - elapsed_before) / done * (train_config.epochs - epoch - 1)

@@ -1,4 +1,5 @@
-"""The planner's subcommands: `toolgen plan`, `toolgen align`, `toolgen bench pose-opt`."""
+"""The planner's subcommands: `toolgen plan`, `toolgen generate`, `toolgen align`, `toolgen bench pose-opt`,
+`toolgen bench plan`."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from toolgen_common.cli_support import (
     add_benchmark,
     config_default,
 )
-from toolgen_planner.config import METHODS, PoseOptConfig
+from toolgen_planner.config import METHODS, PlannerConfig, PoseOptConfig
 
 
 def _cmd_plan(args) -> int:
@@ -68,6 +69,55 @@ def _cmd_align(args) -> int:
     return EXIT_OK
 
 
+def _planner_config(args) -> PlannerConfig:
+    from dataclasses import replace
+
+    config = PlannerConfig(reset_samples=args.samples, seed=args.seed or config_default(PlannerConfig, "seed"))
+    if args.weights:
+        config = replace(config, weights=args.weights)
+    if args.method:
+        config = replace(config, pose_opt=replace(config.pose_opt, method=args.method))
+    return config
+
+
+def _cmd_generate(args) -> int:
+    from toolgen_common.cloud_io import load_cloud
+    from toolgen_planner.pipeline import ToolGenPlanner
+
+    if not args.tool and not args.candidates:
+        print("toolgen generate: give --tool or --candidates", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    tools = [load_cloud(path) for path in (args.candidates or [args.tool])]
+    observation, goal = load_cloud(args.observation), load_cloud(args.goal)
+    planner = ToolGenPlanner.load(_planner_config(args))
+    plan = planner.plan(observation, goal, tools, task=args.task or "", seed=args.seed)
+    report = plan.to_json(include_clouds=True)
+    report["weights"] = planner.config.weights
+    with open(args.out, "w") as f:
+        json.dump(report, f)
+    if args.gif:
+        from toolgen_planner.plan_gif import write_plan_gif
+
+        write_plan_gif(args.gif, observation, goal, tools[plan.chosen_tool], plan)
+    print(json.dumps({"out": args.out, "gif": args.gif, "chosen_tool": plan.chosen_tool, "scores": plan.scores,
+                      "costs": report["costs"], "timings_s": plan.timings}))  # fmt: skip
+    return EXIT_OK
+
+
+def _bench_plan(args) -> dict:
+    from toolgen_planner.bench_plan import run_benchmark
+
+    return run_benchmark(_planner_config(args), repeats=args.repeats)
+
+
+def _add_planner_options(p) -> None:
+    p.add_argument("--weights", help="ToolGen checkpoint (default: the shipped data/weights/toolgen.pt)")
+    p.add_argument("--samples", type=int, default=config_default(PlannerConfig, "reset_samples"),
+                   help="G_reset samples drawn; the best aligned is kept")  # fmt: skip
+    p.add_argument("--method", choices=METHODS, help="pose optimiser (default: fast)")
+    p.add_argument("--seed", type=int, default=0, help="0: the configured seed")
+
+
 def _bench_pose_opt(args) -> dict:
     from toolgen_planner.bench_pose_opt import run_benchmark
 
@@ -88,6 +138,17 @@ def register(commands, bench) -> None:
     p.add_argument("--out", help="also write the JSON here")
     p.set_defaults(func=_cmd_plan)
 
+    p = commands.add_parser("generate", help="run ToolGen without ROS: plan.json (+ an animated GIF)")
+    p.add_argument("--observation", required=True, help="dough cloud P^o (.npy/.ply/.pcd) [m], dough frame")
+    p.add_argument("--goal", required=True, help="goal cloud P^g [m], dough frame")
+    p.add_argument("--tool", help="tool cloud [m], tool frame")
+    p.add_argument("--candidates", nargs="+", help="tool clouds to choose from (D_score picks one)")
+    p.add_argument("--task", default="", help="roll | cut | small_scoop | large_scoop (reported only)")
+    p.add_argument("--out", required=True, help="plan.json: reset_pose, delta_poses, tool_poses, generated clouds")
+    p.add_argument("--gif", help="also draw the plan over time")
+    _add_planner_options(p)
+    p.set_defaults(func=_cmd_generate)
+
     p = commands.add_parser("align", help="align a real tool to a generated tool trajectory (pose optimisation)")
     p.add_argument("--tool", required=True, help="real tool cloud (.npy/.ply/.pcd) [m], tool frame")
     p.add_argument("--observation", required=True, help="dough cloud P^o [m], dough frame")
@@ -102,6 +163,10 @@ def register(commands, bench) -> None:
     p.add_argument("--horizon", type=int, default=config_default(PoseOptConfig, "horizon"),
                    help="H (the generated file must hold H+1 clouds)")  # fmt: skip
     p.set_defaults(func=_cmd_align)
+
+    p = add_benchmark(bench, "plan", "end-to-end ToolGen planning time per stage on held-out scenes", _bench_plan)
+    _add_planner_options(p)
+    p.add_argument("--repeats", type=int, default=5, help="timed requests per scene (after one warm-up)")
 
     p = add_benchmark(bench, "pose-opt", "paper-faithful vs fast pose optimiser on synthetic problems", _bench_pose_opt)
     p.add_argument("--problems", type=int, default=3, help="number of synthetic problems")

@@ -133,7 +133,9 @@ class ToolGenPlanner:
 
             K = config.reset_samples
             condition = net.reset_condition(scene, features[chosen : chosen + 1]).expand(K, -1)
-            samples = net.sample_reset(condition, model.generated_points, g, config.sampling_steps)
+            points = torch.from_numpy(resample(tools[chosen], model.generated_points, rng))[None]
+            source = canonical_tool(points, radius).expand(K, -1, -1)
+            samples = net.sample_reset(condition, source, g, config.sampling_steps)
             samples_m = (samples * radius + centre).numpy()
             lap("reset_generate_s")
 

@@ -111,6 +111,14 @@ def _cmd_demos_check(args) -> int:
     return EXIT_FAILURE if report["invalid"] or report["flagged"] else EXIT_OK
 
 
+def _cmd_demos_examples(args) -> int:
+    from toolgen_common.dataset import export_examples
+
+    paths = export_examples(args.dir, args.out, args.index)
+    print(json.dumps({"written": [str(p) for p in paths]}, indent=1))
+    return EXIT_OK
+
+
 def _cmd_demos_oracle(args) -> int:
     from toolgen_sim_bridge.oracle import run_oracle
 
@@ -217,6 +225,12 @@ def register(commands, bench) -> None:
     p.add_argument("--replay", type=int, default=2, help="demos replayed per task")
     p.add_argument("--sheet", type=int, default=3, help="demos per task on the contact sheet")
     p.set_defaults(func=_cmd_demos_check)
+    p = demos_commands.add_parser("examples", help="planner input files (dough, goal, tool) from one held-out demo "
+                                  "per task")  # fmt: skip
+    p.add_argument("dir")
+    p.add_argument("--out", default="data/examples")
+    p.add_argument("--index", type=int, default=9, help="demo index (a test-split one: 9, 19, ...)")
+    p.set_defaults(func=_cmd_demos_examples)
     p = demos_commands.add_parser("oracle", help="TrajOpt oracle toward sampled goals: seconds per iteration and "
                                   "the metric")  # fmt: skip
     add_task_argument(p)

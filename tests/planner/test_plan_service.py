@@ -1,52 +1,121 @@
-"""A real planner node process serving /plan_tool_trajectory, called from this process over DDS."""
+"""A real planner node process with the shipped weights serving /plan_tool_trajectory over DDS: plans, error
+codes, a missing or corrupt weights file, and bursts of requests in flight at once."""
+
+import threading
 
 import numpy as np
 import pytest
 
 from node_process import NodeProcess
-from toolgen_planner.alignment_problems import synthetic_roll_problem
+from toolgen_planner.bench_plan import load_example
 from toolgen_planner.client import PlanRequestSpec, build_request, call_plan_service, response_summary
 
 
 @pytest.fixture(scope="module")
 def planner(tmp_path_factory):
-    node = NodeProcess("toolgen_planner.node", log_path=tmp_path_factory.mktemp("planner") / "planner.log")
+    # One G_reset sample keeps the bursts short; the pipeline itself is tested with the default four.
+    node = NodeProcess("toolgen_planner.node", "--ros-args", "-p", "reset_samples:=1",
+                       log_path=tmp_path_factory.mktemp("planner") / "planner.log")  # fmt: skip
     node.wait_for_output("serving /plan_tool_trajectory")
     yield node
     assert node.stop() == 0, node.output()
 
 
-def call(request):
-    return response_summary(call_plan_service(request, timeout_s=30, wait_for_server_s=30))
+def call(request, timeout_s=60):
+    return response_summary(call_plan_service(request, timeout_s=timeout_s, wait_for_server_s=30))
 
 
-def test_round_trip_and_validation_errors_over_dds(planner):
-    problem = synthetic_roll_problem(n=800)
+def example_spec(task="cut", **options) -> PlanRequestSpec:
+    scene = load_example(task)
+    return PlanRequestSpec(observation=scene["observation"], goal=scene["goal"], tool=scene["tool"], **options)
 
-    answer = call(build_request(PlanRequestSpec(task="roll", **problem)))
-    assert answer["error_name"] == "MODEL_NOT_LOADED" and not answer["success"]
-    assert "800 observation" in answer["message"]
-    assert answer["tool_poses"] == [] and answer["chosen_tool_index"] == -1
-    assert {"validate", "total"} <= answer["timings_s"].keys()
 
-    empty = build_request(PlanRequestSpec(**problem))
+def test_plans_over_dds_and_reports_errors(planner):
+    answer = call(build_request(example_spec(task="cut")))
+    assert answer["success"] and answer["error_name"] == "OK", answer["message"]
+    assert len(answer["tool_poses"]) == 51 and answer["chosen_tool_index"] == -1
+    assert [p["t"] for p in answer["tool_poses"]][:3] == [0.0, 0.5, 1.0]
+    assert {"validate", "score", "reset_generate", "reset_align", "path_generate", "path_align", "total"} <= answer[
+        "timings_s"
+    ].keys()
+    assert "D_score" in answer["message"]
+
+    spec = example_spec()
+    chosen = call(build_request(PlanRequestSpec(**{**spec.__dict__, "candidate_tools": (
+        load_example("roll")["tool"], spec.tool)})))  # fmt: skip
+    assert chosen["success"] and chosen["chosen_tool_index"] == 1, chosen["message"]
+
+    empty = build_request(example_spec())
     empty.observation.width, empty.observation.row_step, empty.observation.data = 0, 0, []
     assert call(empty)["error_name"] == "EMPTY_CLOUD"
-
-    nan = build_request(PlanRequestSpec(**problem))
+    nan = build_request(example_spec())
     raw = np.frombuffer(bytes(nan.goal.data), dtype=np.float32).copy()
     raw[5] = np.nan
     nan.goal.data = raw.tobytes()
     answer = call(nan)
     assert answer["error_name"] == "NAN_IN_CLOUD" and "goal" in answer["message"]
-
-    answer = call(build_request(PlanRequestSpec(goal_frame_id="camera", **problem)))
+    answer = call(build_request(example_spec(goal_frame_id="camera")))
     assert answer["error_name"] == "FRAME_MISMATCH" and "'camera'" in answer["message"]
+    assert call(build_request(example_spec(task="knead")))["error_name"] == "UNKNOWN_TASK"
 
-    # Still serving after the bad requests, and the node logged each answer.
-    assert call(build_request(PlanRequestSpec(**problem)))["error_name"] == "MODEL_NOT_LOADED"
+    assert call(build_request(example_spec()))["success"]  # still serving after the bad requests
     assert planner.proc.poll() is None
-    assert planner.output().count("request answered with code") == 5
+    assert planner.output().count("request answered with code") == 7
+
+
+def test_requests_in_flight_at_once_are_all_answered(planner):
+    """40 requests from one client at once, then 20 one-shot clients at once: every request gets its answer."""
+    import rclpy
+    from toolgen_interfaces.srv import PlanToolTrajectory
+
+    from toolgen_common.interfaces import PLAN_SERVICE
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("burst_client", context=context)
+    try:
+        client = node.create_client(PlanToolTrajectory, PLAN_SERVICE)
+        assert client.wait_for_service(timeout_sec=30)
+        futures = [client.call_async(build_request(example_spec(seed=i + 1))) for i in range(40)]
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        executor.spin_until_future_complete(futures[-1], timeout_sec=240)
+        for f in futures:
+            executor.spin_until_future_complete(f, timeout_sec=5)
+        assert all(f.done() and f.result().success for f in futures)
+    finally:
+        node.destroy_node()
+        context.try_shutdown()
+
+    answers, errors = [], []
+
+    def one_shot(i):
+        try:
+            answers.append(call(build_request(example_spec(seed=100 + i)), timeout_s=240))
+        except Exception as exc:  # noqa: BLE001 - collected and asserted below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=one_shot, args=(i,)) for i in range(20)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(300)
+    assert not errors and len(answers) == 20 and all(a["success"] for a in answers)
+
+
+@pytest.mark.parametrize("content", [None, b"not a checkpoint"])
+def test_missing_or_corrupt_weights_are_reported_and_the_node_keeps_serving(start_node, tmp_path, content):
+    path = tmp_path / "weights.pt"
+    if content is not None:
+        path.write_bytes(content)
+    node = start_node("toolgen_planner.node", "--ros-args", "-p", f"weights:={path}")
+    node.wait_for_output("serving /plan_tool_trajectory")
+    for _ in range(2):
+        answer = call(build_request(example_spec()))
+        assert answer["error_name"] == "MODEL_NOT_LOADED" and str(path) in answer["message"]
+    expected = "no such weights file" if content is None else "not a readable torch checkpoint"
+    assert expected in answer["message"]
+    assert node.proc.poll() is None
 
 
 def test_plan_cli_against_the_running_planner(planner, tmp_path):
@@ -55,15 +124,15 @@ def test_plan_cli_against_the_running_planner(planner, tmp_path):
     import subprocess
     import sys
 
-    problem = synthetic_roll_problem(n=300)
-    for name, points in problem.items():
+    scene = load_example("small_scoop")
+    for name, points in scene.items():
         np.save(tmp_path / f"{name}.npy", points)
     result = subprocess.run(
         [sys.executable, "-m", "toolgen_app.cli", "plan", "--observation", str(tmp_path / "observation.npy"),
-         "--goal", str(tmp_path / "goal.npy"), "--tool", str(tmp_path / "tool.npy"), "--task", "roll",
+         "--goal", str(tmp_path / "goal.npy"), "--tool", str(tmp_path / "tool.npy"), "--task", "small_scoop",
          "--out", str(tmp_path / "r.json")],  # fmt: skip
         capture_output=True, text=True, timeout=120, env=dict(os.environ),
     )  # fmt: skip
-    assert result.returncode == 3, result.stderr  # an error answer, reported as such
+    assert result.returncode == 0, result.stderr
     answer = json.loads((tmp_path / "r.json").read_text())
-    assert answer["error_name"] == "MODEL_NOT_LOADED" and "300 observation" in answer["message"]
+    assert answer["success"] and len(answer["tool_poses"]) == 51

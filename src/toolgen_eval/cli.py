@@ -1,0 +1,32 @@
+"""`toolgen eval`: the paper's protocol for the methods available so far (ToolGen and the scripted skill)."""
+
+from __future__ import annotations
+
+import json
+
+from toolgen_common import TASKS
+from toolgen_common.cli_support import EXIT_OK, config_default
+from toolgen_eval.config import METHODS, SETTINGS, EvalConfig
+
+
+def _cmd_eval(args) -> int:
+    from toolgen_eval.runner import evaluate
+
+    config = EvalConfig(goals_per_tool=args.goals_per_tool, reset_samples=args.samples)
+    summary = evaluate(args.methods, args.settings, args.tasks, args.out, config, args.workers, args.weights)
+    print(json.dumps(summary["summary"], indent=1))
+    return EXIT_OK
+
+
+def register(commands, bench) -> None:
+    p = commands.add_parser("eval", help="evaluate methods in the simulator (resumable; JSON lines + summary)")
+    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    p.add_argument("--settings", nargs="+", default=["random-pose"], choices=SETTINGS)
+    p.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
+    p.add_argument("--goals-per-tool", type=int, default=config_default(EvalConfig, "goals_per_tool"))
+    p.add_argument("--samples", type=int, default=config_default(EvalConfig, "reset_samples"),
+                   help="ToolGen's G_reset samples per plan")  # fmt: skip
+    p.add_argument("--weights", help="ToolGen checkpoint (default: the shipped weights)")
+    p.add_argument("--workers", type=int, default=1, help="episode processes (each uses 2 / workers threads)")
+    p.add_argument("--out", required=True, help="results folder: episodes.jsonl, summary.json")
+    p.set_defaults(func=_cmd_eval)

@@ -1,0 +1,33 @@
+"""The evaluation's configuration. No torch or Taichi import."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from toolgen_common.dataset import TEST_SHARE
+from toolgen_common.validation import check_choice, check_range
+
+METHODS = ("toolgen", "scripted")
+SETTINGS = ("train", "random-pose")  # training tools parked at their reset orientation / at random poses
+PERIOD = round(1 / TEST_SHARE)
+
+
+def held_out_seeds(goals: int) -> list[int]:
+    """Goal seeds of the demos' test split (index % 10 == 9, seed = index): never trained on."""
+    return [PERIOD * i + PERIOD - 1 for i in range(goals)]
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    profile: str = "cpu"  # simulator profile (toolgen_sim_bridge.config)
+    goals_per_tool: int = 5
+    steps_per_waypoint: int = 5  # bounded tracking steps per waypoint (the simulator protocol, K = 5)
+    reset_samples: int = 4  # ToolGen's G_reset samples
+    seed: int = 1  # planner seed of every episode
+
+    def __post_init__(self):
+        check_choice("profile", self.profile, ("cpu", "paper"))
+        check_range("goals_per_tool", self.goals_per_tool, 1, 1000, integer=True)
+        check_range("steps_per_waypoint", self.steps_per_waypoint, 1, 100, integer=True)
+        check_range("reset_samples", self.reset_samples, 1, 64, integer=True)
+        check_range("seed", self.seed, 1, integer=True)

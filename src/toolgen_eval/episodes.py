@@ -1,0 +1,77 @@
+"""One evaluation episode: sample the held-out goal's configuration, let the dough settle with the tool parked,
+observe (dough particles and goal in the dough frame; the tool's cloud as parked, in the dough frame too: what
+the perception node hands the planner), plan, execute the plan in the simulator and score it."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from toolgen_common import HORIZON
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    method: str
+    setting: str
+    task: str
+    tool: str
+    goal_seed: int
+
+    @property
+    def key(self) -> tuple:
+        return (self.method, self.setting, self.task, self.tool, self.goal_seed)
+
+
+def pose_matrix_7(pose: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = Rotation.from_quat(pose[3:]).as_matrix(), pose[:3]
+    return T
+
+
+def run_episode(spec: EpisodeSpec, planner, config, threads: int | None = None) -> dict:
+    """The episode's JSON record (spec fields, normalized_chamfer_decrease, timings, tracking figures)."""
+    from toolgen_sim_bridge.demo_generation import worker_sim
+    from toolgen_sim_bridge.library import load_library_tool
+    from toolgen_sim_bridge.plan_execution import dough_frame, execute_plan, settle
+    from toolgen_sim_bridge.rollout import chamfer_scores, simulate
+    from toolgen_sim_bridge.tasks import sample_task, scripted_actions
+
+    started = time.perf_counter()
+    sim, sim_config = worker_sim(config.profile, spec.task, threads)
+    instance = sample_task(spec.task, spec.goal_seed, sim_config.n_particles,
+                           random_initial_pose=spec.setting == "random-pose")  # fmt: skip
+    tool = load_library_tool(spec.tool, resolution=sim_config.sdf_resolution)
+    scripted = scripted_actions(instance, HORIZON, sim_config.max_step_translation_m)
+    if instance.goal is not None:
+        goal = instance.goal
+    else:  # scoops: where the scripted skill with the training tool takes the dough
+        training = load_library_tool(instance.tool_name, resolution=sim_config.sdf_resolution)
+        goal = simulate(sim, instance, training, scripted)[0][-1]
+    record = asdict(spec)
+    if spec.method == "scripted":
+        frames, _ = simulate(sim, instance, tool, scripted)
+        record["plan_s"] = 0.0
+    else:
+        settle(sim, instance, tool)
+        dough = sim.particles()[0]
+        frame = dough_frame(dough)
+        to_dough = np.linalg.inv(frame)
+        parked = to_dough @ pose_matrix_7(instance.initial_tool_pose)  # tool frame -> dough frame, as parked
+        observed_tool = tool.points @ parked[:3, :3].T + parked[:3, 3]
+        plan = planner.plan(dough - frame[:3, 3], goal - frame[:3, 3], [observed_tool], task=spec.task,
+                            seed=config.seed)  # fmt: skip
+        poses = plan.tool_poses @ parked  # poses of the tool's own frame in the dough frame
+        execution = execute_plan(sim, instance, tool, poses, config.steps_per_waypoint)
+        frames = execution.frames
+        record["plan_s"] = round(plan.timings["total_s"], 3)
+        record["plan_timings_s"] = {k: round(v, 4) for k, v in plan.timings.items()}
+        record["reset_fit_mm"] = [round(1e3 * f, 3) for f in plan.reset_fit_m]
+        record |= execution.summary()
+    ncd, cd0, cdh = chamfer_scores(frames[0], frames[-1], goal)
+    record |= {"normalized_chamfer_decrease": round(ncd, 5), "chamfer_initial": cd0, "chamfer_final": cdh,
+               "episode_s": round(time.perf_counter() - started, 2)}  # fmt: skip
+    return record

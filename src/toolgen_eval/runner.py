@@ -1,0 +1,99 @@
+"""Resumable evaluation: episodes appended as JSON lines to OUT/episodes.jsonl (finished ones skipped on a rerun),
+progress with rate and ETA, a summary table (OUT/summary.json: mean normalized Chamfer decrease per method,
+setting and task)."""
+
+from __future__ import annotations
+
+import json
+import statistics
+from pathlib import Path
+
+from toolgen_common.progress import Progress
+from toolgen_eval.config import METHODS, SETTINGS, EvalConfig, held_out_seeds
+from toolgen_eval.episodes import EpisodeSpec
+
+_WORKER: dict = {}
+
+
+def plan_episodes(methods, settings, tasks, config: EvalConfig) -> list[EpisodeSpec]:
+    from toolgen_sim_bridge.library import training_tool
+
+    for name in methods:
+        if name not in METHODS:
+            raise ValueError(f"unknown method {name!r}; available: {METHODS}")
+    for name in settings:
+        if name not in SETTINGS:
+            raise ValueError(f"unknown setting {name!r}; available: {SETTINGS}")
+    return [
+        EpisodeSpec(method, setting, task, training_tool(task).name, seed)
+        for method in methods
+        for setting in settings
+        for task in tasks
+        for seed in held_out_seeds(config.goals_per_tool)
+    ]
+
+
+def finished(path: Path) -> dict[tuple, dict]:
+    done = {}
+    if path.is_file():
+        for line in path.read_text().splitlines():
+            if line.strip():
+                row = json.loads(line)
+                done[(row["method"], row["setting"], row["task"], row["tool"], row["goal_seed"])] = row
+    return done
+
+
+def _worker_run(spec: EpisodeSpec, config: EvalConfig, weights: str | None, threads: int) -> dict:
+    from toolgen_eval.episodes import run_episode
+
+    if "planner" not in _WORKER and spec.method == "toolgen":
+        from dataclasses import replace
+
+        from toolgen_planner.config import PlannerConfig
+        from toolgen_planner.pipeline import ToolGenPlanner
+
+        planner_config = replace(PlannerConfig(reset_samples=config.reset_samples, threads=threads),
+                                 **({"weights": weights} if weights else {}))  # fmt: skip
+        _WORKER["planner"] = ToolGenPlanner.load(planner_config)
+    return run_episode(spec, _WORKER.get("planner"), config, threads)
+
+
+def summarise(rows: list[dict]) -> dict:
+    groups: dict[str, list[float]] = {}
+    for row in rows:
+        for key in (f"{row['method']}/{row['setting']}/{row['task']}", f"{row['method']}/{row['setting']}/mean"):
+            groups.setdefault(key, []).append(row["normalized_chamfer_decrease"])
+    return {key: {"mean": round(statistics.fmean(v), 4), "episodes": len(v)} for key, v in sorted(groups.items())}
+
+
+def evaluate(methods, settings, tasks, out_dir, config: EvalConfig | None = None, workers: int = 1,
+             weights: str | None = None) -> dict:  # fmt: skip
+    config = config or EvalConfig()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    log = out / "episodes.jsonl"
+    specs = plan_episodes(methods, settings, tasks, config)
+    done = finished(log)
+    todo = [s for s in specs if s.key not in done]
+    bar = Progress(len(todo), "eval")
+    threads = max(1, 2 // workers)
+    with log.open("a") as sink:
+        if workers <= 1:
+            results = (_worker_run(s, config, weights, threads) for s in todo)
+        else:
+            from concurrent.futures import ProcessPoolExecutor
+            from multiprocessing import get_context
+
+            pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"))
+            results = pool.map(_worker_run, todo, [config] * len(todo), [weights] * len(todo),
+                               [threads] * len(todo))  # fmt: skip
+        for row in results:
+            sink.write(json.dumps(row) + "\n")
+            sink.flush()
+            done[(row["method"], row["setting"], row["task"], row["tool"], row["goal_seed"])] = row
+            bar.advance(f"{row['method']} {row['setting']} {row['task']} {row['goal_seed']} "
+                        f"NCD {row['normalized_chamfer_decrease']:.3f}")  # fmt: skip
+    rows = [done[s.key] for s in specs]
+    summary = {"config": vars(config), "summary": summarise(rows)}
+    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    return summary

@@ -1,0 +1,62 @@
+"""The model card shipped next to a weights file: what the model was trained on, how, and how well."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+
+def model_card(metadata: dict, model_config: dict, history: list[dict]) -> str:
+    validation = metadata.get("validation") or {}
+    validated = [h for h in history if "reset_chamfer_mm" in h]
+    rows = "\n".join(
+        f"| {h['epoch']} | {h['reset_chamfer_mm']:.2f} | {h['path_chamfer_mm']:.2f} | {h['score_accuracy']:.3f} |"
+        for h in validated[:: max(1, len(validated) // 12)] + validated[-1:]
+    )
+    train = metadata.get("train_config", {})
+    steps_per_epoch = metadata.get("steps_done", 0) / max(1, metadata.get("epochs_done", 1))
+    epochs, seconds = history[-1]["epoch"], history[-1]["elapsed_s"]
+    return f"""# ToolGen weights: G_reset, G_path and D_score in one checkpoint
+
+- Command: `{metadata.get("command", "toolgen train")}`
+- Commit: {metadata.get("commit")}; data: `{metadata.get("data")}` (profile {metadata.get("profile")}):
+  {metadata.get("train_demos")} training demos, {metadata.get("validation_demos")} validation demos (the test split),
+  tasks {", ".join(metadata.get("tasks", []))}; one training tool per task: {", ".join(metadata.get("tool_names", []))}.
+- Training: {epochs} epochs ({epochs * steps_per_epoch:.0f} steps of {train.get("batch_size")} demos) in
+  {seconds / 60:.1f} min on this 2-core CPU ({epochs * steps_per_epoch / max(seconds, 1e-9):.2f} steps/s);
+  best validation at epoch {metadata.get("epoch")} (these weights).
+- Validation (held-out demos, unaugmented): G_reset Chamfer {validation.get("reset_chamfer_mm", float("nan")):.2f} mm
+  (one sample against the true reset cloud; mean of the two one-way mean distances), G_path per-step Chamfer
+  {validation.get("path_chamfer_mm", float("nan")):.2f} mm (from the true reset cloud, mean over the 50 steps),
+  D_score accuracy {validation.get("score_accuracy", float("nan")):.3f} (the demo's tool ranked first among the
+  training tools).
+
+## Validation over training
+
+| epoch | G_reset Chamfer [mm] | G_path Chamfer [mm] | D_score accuracy |
+|---|---|---|---|
+{rows}
+
+## Hyperparameters
+
+Model: `{json.dumps(model_config)}`
+
+Training: `{json.dumps(train)}`
+"""
+
+
+def ship(run_dir: str | Path, weights: str | Path) -> tuple[Path, Path]:
+    """Copy a run's best weights (run_dir/model.pt) to `weights` and write the model card beside it (.md)."""
+    import shutil
+
+    from toolgen_model.checkpoint import load_model, read_checkpoint
+
+    run_dir, weights = Path(run_dir), Path(weights)
+    load_model(run_dir / "model.pt")  # refuse to ship a file that does not load
+    weights.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(run_dir / "model.pt", weights)
+    payload = read_checkpoint(weights)
+    history = json.loads((run_dir / "history.json").read_text())
+    card = weights.with_suffix(".md")
+    card.write_text(model_card(payload["metadata"], payload["model_config"], history))
+    return weights, card

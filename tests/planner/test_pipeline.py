@@ -1,0 +1,75 @@
+"""The ToolGen pipeline with the shipped weights on the example scenes (held-out demos, data/examples)."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from toolgen_common import HORIZON, TASKS
+from toolgen_common.points import EmptyCloudError, NonFiniteCloudError
+from toolgen_common.poses import check_rigid_poses
+from toolgen_planner.bench_plan import load_example
+from toolgen_planner.config import PlannerConfig
+from toolgen_planner.pipeline import STAGES, ToolGenPlanner
+
+
+@pytest.fixture(scope="module")
+def planner():
+    return ToolGenPlanner.load(PlannerConfig())
+
+
+def tool_points_in_world(poses: np.ndarray, tool: np.ndarray) -> np.ndarray:
+    return tool @ poses[:3, :3].T + poses[:3, 3]
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_plans_every_task_with_rigid_poses_and_stage_timings(planner, task):
+    scene = load_example(task)
+    plan = planner.plan(scene["observation"], scene["goal"], [scene["tool"]], task=task, seed=3)
+    assert plan.tool_poses.shape == (HORIZON + 1, 4, 4) and plan.generated.shape[0] == HORIZON + 1
+    check_rigid_poses(plan.tool_poses)
+    np.testing.assert_allclose(plan.delta_poses @ plan.tool_poses[:-1], plan.tool_poses[1:], atol=1e-9)
+    assert set(STAGES) | {"total_s"} == plan.timings.keys()
+    # The real tool sits where the generated reset cloud is (a trained model, aligned): within 1.5 cm.
+    assert plan.reset_cost < 0.015 + 0.1 * 0.1
+    assert len(plan.reset_fit_m) == planner.config.reset_samples and plan.reset_sample == int(
+        np.argmin(plan.reset_fit_m)
+    )
+    # The tool starts above the table and does not end far from the dough (dough frame: z up, origin at its centre).
+    assert tool_points_in_world(plan.reset_pose, scene["tool"])[:, 2].min() > -0.005
+    assert np.linalg.norm(plan.tool_poses[-1][:2, 3]) < 0.25
+
+
+def test_reset_pose_does_not_depend_on_the_tool_frame(planner):
+    """The same tool given in another frame (as parked elsewhere): the reset puts its points at the same place."""
+    scene = load_example("cut")
+    base = planner.plan(scene["observation"], scene["goal"], [scene["tool"]], seed=5)
+    A = np.eye(4)
+    A[:3, :3] = Rotation.from_euler("xyz", [40, -70, 120], degrees=True).as_matrix()
+    A[:3, 3] = [0.3, -0.2, 0.5]
+    moved = scene["tool"] @ A[:3, :3].T + A[:3, 3]
+    other = planner.plan(scene["observation"], scene["goal"], [moved], seed=5)
+    a = tool_points_in_world(base.reset_pose, scene["tool"])
+    b = tool_points_in_world(other.reset_pose, moved)
+    assert np.linalg.norm(a - b, axis=1).mean() < 0.005  # 5 mm
+
+
+def test_scorer_picks_each_tasks_training_tool(planner):
+    tools = [load_example(task)["tool"] for task in TASKS]
+    for i, task in enumerate(TASKS):
+        scene = load_example(task)
+        plan = planner.plan(scene["observation"], scene["goal"], tools, seed=2)
+        assert plan.chosen_tool == i, (task, plan.scores)
+
+
+def test_huge_and_bad_clouds(planner):
+    scene = load_example("roll")
+    rng = np.random.default_rng(0)
+    big = scene["observation"][rng.integers(0, len(scene["observation"]), 200_000)] + rng.normal(0, 5e-4, (200_000, 3))
+    plan = planner.plan(big.astype(np.float32), scene["goal"], [scene["tool"]])
+    assert plan.tool_poses.shape == (HORIZON + 1, 4, 4)
+    with pytest.raises(EmptyCloudError, match="goal"):
+        planner.plan(scene["observation"], np.zeros((0, 3)), [scene["tool"]])
+    bad = scene["tool"].copy()
+    bad[3, 1] = np.nan
+    with pytest.raises(NonFiniteCloudError, match="tool 0"):
+        planner.plan(scene["observation"], scene["goal"], [bad])
