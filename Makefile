@@ -5,7 +5,7 @@ VENV := $(CURDIR)/.venv
 # Keep DDS discovery on this machine unless the caller chose otherwise.
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
-.PHONY: setup demo test test-slow test-ray lint clean demos
+.PHONY: setup demo test test-slow test-ray lint clean demos train examples
 
 setup:
 	@bash scripts/setup.sh
@@ -31,6 +31,14 @@ test-ray: setup
 DEMOS_PER_TASK ?= 200
 demos: setup
 	$(VENV)/bin/toolgen demos generate --per-task $(DEMOS_PER_TASK) --out datasets/demos --workers 2
+
+# The shipped ToolGen weights from that dataset (resumable: rerun continues runs/toolgen), then the example scenes.
+train: setup
+	$(VENV)/bin/toolgen train --data datasets/demos --out runs/toolgen --config data/weights/toolgen_train.yaml \
+		--resume --ship data/weights/toolgen.pt
+
+examples: setup
+	$(VENV)/bin/toolgen demos examples datasets/demos --out data/examples
 
 clean:
 	rm -rf ros2_ws/build ros2_ws/log .pytest_cache .ruff_cache out

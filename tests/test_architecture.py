@@ -43,6 +43,7 @@ ROS_ADAPTERS = {
     "toolgen_common.node_main",
     "toolgen_perception.bags",
     "toolgen_planner.client",
+    "toolgen_planner.bench_service",  # starts a planner node process and calls it
 }
 
 

@@ -2,14 +2,15 @@
 
 Now:
 1. the planner graph is started by the launcher in its own processes (loopback DDS, private domain), a
-   planning request built from synthetic dough / goal / rolling-pin clouds goes over DDS to
-   /plan_tool_trajectory, and a corrupted request shows the validation path. No trained ToolGen weights
-   exist yet, so the planner answers MODEL_NOT_LOADED; the demo prints that answer as it is;
+   planning request with the dough, goal and tool clouds of a held-out Cut demo (data/examples) goes over DDS
+   to /plan_tool_trajectory, where ToolGen (the shipped weights) plans it, and a corrupted request shows the
+   validation path;
 2. sequential pose optimisation (the non-learned half of ToolGen) aligns a tool to a synthetic generated
    trajectory whose true poses are known, and the demo prints the pose errors and the timings;
 3. the executor pipeline (Panda IK, Ruckig smoothing, dense limit checks) plans a reachable 51-waypoint
    tool sweep and plots it against the limits;
-4. the perception pipeline fuses three ray-cast depth-camera clouds of a known scene into the dough cloud.
+4. the perception pipeline fuses three ray-cast depth-camera clouds of a known scene into the dough cloud;
+5. the dough simulator executes ToolGen's plan (the simulator's plan execution) and scores it.
 """
 
 from __future__ import annotations
@@ -26,7 +27,9 @@ import numpy as np
 
 from toolgen_common.cloud_io import save_cloud
 from toolgen_common.ros_env import localhost_ros_env
-from toolgen_planner.alignment_problems import synthetic_roll_problem
+from toolgen_planner.bench_plan import load_example
+
+DEMO_TASK, DEMO_SEED = "cut", 9  # data/examples/cut_* come from the held-out demo of seed 9
 
 
 def align_known_problem(out: Path) -> dict:
@@ -74,23 +77,31 @@ def perceive_synthetic_scene(out: Path) -> dict:
     return report
 
 
-def simulate_scripted_roll(out: Path) -> dict:
-    """The dough simulator (cpu profile): the scripted Roll skill with the training rolling pin, rendered."""
+def simulate_plan(out: Path, poses: np.ndarray) -> dict:
+    """The dough simulator (cpu profile) executes ToolGen's plan for the example scene (its tool parked at the
+    scene's random pose, teleported to T_0, bounded tracking of every waypoint), rendered."""
     from toolgen_sim_bridge.config import sim_config
-    from toolgen_sim_bridge.library import load_library_tool
+    from toolgen_sim_bridge.library import load_library_tool, training_tool
     from toolgen_sim_bridge.render import VIEW_ELEVATION_DEG, render_summary, tool_cloud_world
     from toolgen_sim_bridge.rollout import run_rollout
     from toolgen_sim_bridge.runtime import init_taichi
     from toolgen_sim_bridge.tasks import task_config
 
     init_taichi("cpu")
-    tool = load_library_tool("pin_plain")
-    result = run_rollout(task_config(sim_config("cpu"), "roll"), "roll", tool, seed=0)
+    tool = load_library_tool(training_tool(DEMO_TASK).name)
+    result = run_rollout(task_config(sim_config("cpu"), DEMO_TASK), DEMO_TASK, tool, seed=DEMO_SEED,
+                         random_initial_pose=True, plan=poses)  # fmt: skip
     clouds = [tool_cloud_world(tool.points, pose) for pose in result.tool_poses[[0, -1]]]
-    render_summary(out / "sim_roll.png", result.frames[0], result.goal, result.frames[-1], *clouds,
-                   title=f"roll / pin_plain  NCD {result.normalized_chamfer_decrease:.2f}",
-                   elevation=VIEW_ELEVATION_DEG["roll"])  # fmt: skip
+    render_summary(out / f"sim_{DEMO_TASK}.png", result.frames[0], result.goal, result.frames[-1], *clouds,
+                   title=f"{DEMO_TASK} / {tool.name} (ToolGen plan)  NCD {result.normalized_chamfer_decrease:.2f}",
+                   elevation=VIEW_ELEVATION_DEG[DEMO_TASK])  # fmt: skip
     return result.summary()
+
+
+def poses_of(answer: dict) -> np.ndarray:
+    from toolgen_common.poses import pose_matrix
+
+    return np.stack([pose_matrix(p["position"], p["orientation_xyzw"]) for p in answer["tool_poses"]])
 
 
 def run_demo(out_dir: str = "out/demo") -> int:
@@ -98,7 +109,7 @@ def run_demo(out_dir: str = "out/demo") -> int:
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    problem = synthetic_roll_problem()
+    problem = load_example(DEMO_TASK)
     for name, points in problem.items():
         save_cloud(out / f"{name}.npy", points)
 
@@ -109,9 +120,9 @@ def run_demo(out_dir: str = "out/demo") -> int:
     launcher = subprocess.Popen([sys.executable, "-m", "toolgen_app.cli", "launch", "planner"], env=env)
     results = {}
     try:
-        spec = PlanRequestSpec(task="roll", **problem)
+        spec = PlanRequestSpec(task=DEMO_TASK, **problem)
         t0 = time.perf_counter()
-        print("[demo] step 2: valid request over DDS (dough, goal, rolling pin; task roll)")
+        print(f"[demo] step 2: ToolGen request over DDS (dough, goal and knife of a held-out {DEMO_TASK} demo)")
         results["valid_request"] = response_summary(call_plan_service(build_request(spec), wait_for_server_s=30))
         results["valid_request"]["round_trip_s"] = time.perf_counter() - t0
         print("[demo] step 3: request with a NaN in the observation (validation path)")
@@ -133,14 +144,15 @@ def run_demo(out_dir: str = "out/demo") -> int:
     results["executor"] = plan_tool_sweep(out)
     print("[demo] step 6: perception: three ray-cast depth-camera clouds (perturbed calibration) -> dough cloud")
     results["perception"] = perceive_synthetic_scene(out)
-    print("[demo] step 7: dough simulator: the scripted Roll skill with the training rolling pin (Taichi MPM, cpu)")
-    results["simulator"] = simulate_scripted_roll(out)
+    print(f"[demo] step 7: dough simulator: ToolGen's plan executed on the {DEMO_TASK} scene (Taichi MPM, cpu)")
+    if results["valid_request"]["success"]:
+        results["simulator"] = simulate_plan(out, poses_of(results["valid_request"]))
     (out / "responses.json").write_text(json.dumps(results, indent=2) + "\n")
     valid, nan = results["valid_request"], results["nan_request"]
     print("\n[demo] what ran: setup, the launcher, a real planner node process, two service calls over DDS,")
     print("[demo]           the fast sequential pose optimiser on a problem with a known answer, and the")
     print("[demo]           executor pipeline (IK, smoothing, checks), the perception pipeline offline and")
-    print("[demo]           one simulated Roll episode")
+    print("[demo]           ToolGen's plan executed in the dough simulator")
     print(f"[demo] valid request  -> {valid['error_name']}: {valid['message']}")
     print(f"[demo]                   round trip {valid['round_trip_s']:.2f} s (includes DDS discovery)")
     print(f"[demo] NaN request    -> {nan['error_name']}: {nan['message']}")
@@ -163,14 +175,14 @@ def run_demo(out_dir: str = "out/demo") -> int:
         f"[demo] perception: {pr['timings_s']['total_s']:.2f} s, ICP corrections {corrections}; dough "
         f"{pr['dough_volume_cm3']:.1f} cm3 (true {pr['true_dough_volume_cm3']:.1f}), tool {pr['tool_points']} points"
     )
-    sim = results["simulator"]
-    print(
-        f"[demo] simulator: {sim['steps']} steps of {sim['sim']['substeps_per_step']} substeps, "
-        f"{sim['sim']['n_particles']} particles, {sim['wall_s']:.1f} s; normalized Chamfer decrease to the rolled "
-        f"sheet {sim['normalized_chamfer_decrease']:.2f}"
-    )
-    print("[demo] not run yet: ToolGen generation (no trained weights in this build) and the sim-bridge node;")
-    print("[demo]              the planner produced no trajectory for the dough request, so nothing was executed.")
+    sim = results.get("simulator")
+    if sim:
+        print(
+            f"[demo] simulator: ToolGen's plan, {sim['steps']} steps, {sim['sim']['n_particles']} particles, "
+            f"{sim['wall_s']:.1f} s; normalized Chamfer decrease {sim['normalized_chamfer_decrease']:.2f}"
+        )
+    print("[demo] not run yet: the sim-bridge node (the closed loop: cameras -> plan -> arm -> dough in one graph)")
     print(f"[demo] files: {out}/observation.npy goal.npy tool.npy responses.json alignment_poses.npy executor.png,")
-    print(f"[demo]        {out}/perception/ (camera clouds, rig.yaml, dough.ply, tool.ply), {out}/sim_roll.png")
-    return 0 if launcher_status == 0 and nan["error_name"] == "NAN_IN_CLOUD" else 1
+    print(f"[demo]        {out}/perception/ (camera clouds, rig.yaml, dough.ply, tool.ply), {out}/sim_{DEMO_TASK}.png")
+    ok = launcher_status == 0 and nan["error_name"] == "NAN_IN_CLOUD" and valid["success"] and sim
+    return 0 if ok else 1

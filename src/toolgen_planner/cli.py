@@ -110,6 +110,12 @@ def _bench_plan(args) -> dict:
     return run_benchmark(_planner_config(args), repeats=args.repeats)
 
 
+def _bench_plan_service(args) -> dict:
+    from toolgen_planner.bench_service import run_benchmark
+
+    return run_benchmark(requests=args.requests, reset_samples=args.samples)
+
+
 def _add_planner_options(p) -> None:
     p.add_argument("--weights", help="ToolGen checkpoint (default: the shipped data/weights/toolgen.pt)")
     p.add_argument("--samples", type=int, default=config_default(PlannerConfig, "reset_samples"),
@@ -167,6 +173,11 @@ def register(commands, bench) -> None:
     p = add_benchmark(bench, "plan", "end-to-end ToolGen planning time per stage on held-out scenes", _bench_plan)
     _add_planner_options(p)
     p.add_argument("--repeats", type=int, default=5, help="timed requests per scene (after one warm-up)")
+
+    p = add_benchmark(bench, "plan-service", "bursts of requests in flight at once against a planner node: "
+                      "answers counted, node memory", _bench_plan_service)  # fmt: skip
+    p.add_argument("--requests", type=int, default=100, help="requests per burst")
+    p.add_argument("--samples", type=int, default=1, help="the node's reset_samples (planning time per request)")
 
     p = add_benchmark(bench, "pose-opt", "paper-faithful vs fast pose optimiser on synthetic problems", _bench_pose_opt)
     p.add_argument("--problems", type=int, default=3, help="number of synthetic problems")

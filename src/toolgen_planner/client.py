@@ -110,3 +110,32 @@ def call_plan_service(request, timeout_s: float = 60.0, wait_for_server_s: float
     finally:
         node.destroy_node()
         context.try_shutdown()
+
+
+def call_all_at_once(requests: list, clients: int = 1, timeout_s: float = 600.0, wait_for_server_s: float = 30.0):
+    """Send every request before waiting for any answer, from `clients` client nodes (request i from client
+    i % clients; clients == len(requests): one-shot clients), and collect the responses (None: none came
+    within timeout_s)."""
+    import rclpy
+    from toolgen_interfaces.srv import PlanToolTrajectory
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    nodes = [rclpy.create_node(f"plan_client_{i}", context=context) for i in range(clients)]
+    try:
+        handles = [node.create_client(PlanToolTrajectory, PLAN_SERVICE) for node in nodes]
+        for handle in handles:
+            if not handle.wait_for_service(timeout_sec=wait_for_server_s):
+                raise ServiceUnavailableError(f"no server on {PLAN_SERVICE} after {wait_for_server_s:.0f} s")
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        for node in nodes:
+            executor.add_node(node)
+        futures = [handles[i % clients].call_async(r) for i, r in enumerate(requests)]
+        deadline = time.monotonic() + timeout_s
+        while not all(f.done() for f in futures) and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+        return [f.result() if f.done() else None for f in futures]
+    finally:
+        for node in nodes:
+            node.destroy_node()
+        context.try_shutdown()
