@@ -240,7 +240,9 @@ def scripted_actions(instance: TaskInstance, horizon: int = HORIZON, max_transla
         actions += _segment([0, 0, down, 0, 0, 0], _steps_for(down, step * 0.5))
         stroke = skill["stroke_m"]
         n = _steps_for(stroke, step)
-        for sign in (1, -1, 1)[: skill["passes"]]:
+        # Long strokes of a large dough: as many passes as the horizon holds (at least one).
+        passes = max(1, min(skill["passes"], (horizon - len(actions)) // n))
+        for sign in (1, -1, 1)[:passes]:
             actions += _segment([*(sign * direction * stroke), 0, 0, 0], n)
     elif task == "cut":
         normal = np.asarray(skill["normal"])
