@@ -70,6 +70,7 @@ class TrainConfig:
     time_limit_min: float = 0.0  # > 0: stop (with a checkpoint) after this many minutes
     # losses
     score_weight: float = 0.2
+    centre_weight: float = 1.0  # G_reset's centroid regression
     path_weight: float = 1.0
     svd_consistency_weight: float = 0.1
     # augmentation (what a robot's clouds look like)
@@ -89,7 +90,8 @@ class TrainConfig:
         check_range("validate_every", self.validate_every, 1, integer=True)
         check_range("checkpoint_every", self.checkpoint_every, 1, integer=True)
         check_range("time_limit_min", self.time_limit_min, 0.0)
-        for name in ("score_weight", "path_weight", "svd_consistency_weight", "cloud_noise_m", "reset_noise_m"):
+        weights = ("score_weight", "centre_weight", "path_weight", "svd_consistency_weight")
+        for name in (*weights, "cloud_noise_m", "reset_noise_m"):
             check_range(name, getattr(self, name), 0.0)
         check_range("max_partial_view", self.max_partial_view, 0.0, 0.9)
 

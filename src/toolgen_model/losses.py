@@ -15,7 +15,8 @@ PATH_SCALE = 10.0  # flows are ~0.1 model units per step; losses on 10x flows ke
 
 
 def losses(net: ToolGenNet, batch: Batch, train: TrainConfig, g: torch.Generator) -> dict[str, torch.Tensor]:
-    """{'reset', 'score', 'path', 'total'}: flow matching of G_reset, BCE of D_score over every training tool
+    """{'reset', 'centre', 'score', 'path', 'total'}: flow matching of G_reset, its centroid regression, BCE of
+    D_score over every training tool
     (the demo's positive, the others negative), G_path's flow MSE plus TFN's SVD terms."""
     B, T = batch.candidates.shape[:2]
     scene = net.encode_scene(batch.dough, batch.goal)
@@ -28,14 +29,15 @@ def losses(net: ToolGenNet, batch: Batch, train: TrainConfig, g: torch.Generator
 
     condition = net.reset_condition(scene, own)
     x1 = batch.reset
-    x0 = net.reset_source(batch.source, g)
+    centre = F.mse_loss(net.reset_centre(condition), x1.mean(1))
+    x0 = net.reset_source(batch.source, condition, g)
     t = torch.rand(B, generator=g)
     xt = (1 - t[:, None, None]) * x0 + t[:, None, None] * x1
     reset = F.mse_loss(net.reset_velocity(xt, t, condition), x1 - x0)
 
     path = path_loss(net, batch, train, g)
-    total = reset + train.score_weight * score + train.path_weight * path
-    return {"reset": reset, "score": score, "path": path, "total": total}
+    total = reset + train.centre_weight * centre + train.score_weight * score + train.path_weight * path
+    return {"reset": reset, "centre": centre, "score": score, "path": path, "total": total}
 
 
 def path_loss(net: ToolGenNet, batch: Batch, train: TrainConfig, g: torch.Generator) -> torch.Tensor:

@@ -4,7 +4,9 @@
 - G_reset: a conditional flow-matching generator of P^gen_0, the tool's cloud at the reset pose: every point is
   carried by a velocity field conditioned on the scene and the real tool (the points are independent given the
   condition, as in PointFlow; trained by flow matching instead of a CNF likelihood) from a source sample: the real
-  tool's canonicalised points jittered by noise_std (reset_source "tool") or Gaussian noise ("gaussian");
+  tool's canonicalised points placed at the reset centroid a small head predicts from the condition (trained by
+  regression, so the scene encoder must carry where the tool goes) and jittered by noise_std (reset_source "tool"),
+  or Gaussian noise ("gaussian");
 - G_path: per-point flow of the reset cloud for every step 1..H (a PointNet++ segmentation head on the scene
   [dough, P^gen_0, goal]), which `procrustes.flows_to_motions` turns into rigid motions.
 All positions are in the model frame (`scene`); flows are cumulative from the reset cloud.
@@ -22,6 +24,21 @@ from toolgen_model.pointnet2 import PointNet2Encoder, PointNet2Segmentation, Poi
 from toolgen_model.scene import labels
 
 TIME_FREQUENCIES = 8
+MOMENTS = 15  # scene_moments: goal - dough centroid (3), second moments of the goal and of their difference (6 + 6)
+
+
+def scene_moments(dough: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+    """Low-order statistics of the scene (B, MOMENTS), model frame: where the goal lies relative to the dough and
+    how it is spread. They name the direction a task acts in (a cut's moved piece, a sheet's long axis) in a form
+    a linear layer can read; PointNet++ alone learned it too slowly from 180 demos on this CPU."""
+    rows, cols = torch.triu_indices(3, 3)
+
+    def second(points):
+        centred = points - points.mean(1, keepdim=True)
+        return (centred.transpose(1, 2) @ centred / points.shape[1])[:, rows, cols]
+
+    offset = goal.mean(1) - dough.mean(1)
+    return torch.cat([offset * 3.0, second(goal) * 10.0, (second(goal) - second(dough)) * 10.0], dim=-1)
 
 
 def time_features(t: torch.Tensor) -> torch.Tensor:
@@ -58,18 +75,21 @@ class ToolGenNet(nn.Module):
         self.config = config
         self.scene_encoder = PointNet2Encoder(2, config.scene_width)
         self.tool_encoder = PointNetEncoder(config.tool_width)
-        joint = config.scene_width + config.tool_width
+        joint = config.scene_width + MOMENTS + config.tool_width
         self.score_head = mlp([joint, 128, 64, 1], last_activation=False)
         self.condition = mlp([joint, config.condition_width, config.condition_width], last_activation=False)
         self.velocity = VelocityField(config.condition_width, config.velocity_width, config.velocity_layers)
+        self.reset_centre = mlp([config.condition_width, 128, 3], last_activation=False)
         self.path_encoder = PointNet2Segmentation(3, config.path_width)
         self.path_head = mlp([config.path_width, config.path_width, 3 * config.horizon], last_activation=False)
 
     # ---------------------------------------------------------------- encoders
     def encode_scene(self, dough: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
-        """dough (B, Nd, 3), goal (B, Ng, 3), model frame -> (B, scene_width)."""
+        """dough (B, Nd, 3), goal (B, Ng, 3), model frame -> (B, scene_width + MOMENTS): the PointNet++ feature of
+        the labelled [dough, goal] cloud and the scene moments."""
         xyz = torch.cat([dough, goal], 1)
-        return self.scene_encoder(xyz, labels((dough.shape[1], goal.shape[1]), xyz.shape[0]))
+        feature = self.scene_encoder(xyz, labels((dough.shape[1], goal.shape[1]), xyz.shape[0]))
+        return torch.cat([feature, scene_moments(dough, goal)], dim=-1)
 
     def encode_tool(self, tool: torch.Tensor) -> torch.Tensor:
         """Canonicalised tool clouds (B, Nt, 3) -> (B, tool_width)."""
@@ -87,10 +107,15 @@ class ToolGenNet(nn.Module):
     def reset_velocity(self, x: torch.Tensor, t: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
         return self.velocity(x, t, condition)
 
-    def reset_source(self, tool_points: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        """A source sample x0 (B, N, 3) for the canonicalised real-tool points (B, N, 3) of the generated cloud."""
+    def reset_source(
+        self, tool_points: torch.Tensor, condition: torch.Tensor, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """A source sample x0 (B, N, 3) for the canonicalised real-tool points (B, N, 3): with reset_source "tool",
+        those points placed at the reset centroid the condition predicts (`reset_centre`), jittered by noise_std."""
         noise = self.config.noise_std * torch.randn(tool_points.shape, generator=generator, dtype=tool_points.dtype)
-        return noise if self.config.reset_source == "gaussian" else tool_points + noise
+        if self.config.reset_source == "gaussian":
+            return noise
+        return tool_points + self.reset_centre(condition).detach()[:, None, :] + noise
 
     @torch.no_grad()
     def sample_reset(
@@ -101,7 +126,7 @@ class ToolGenNet(nn.Module):
         a source sample of the canonicalised tool points (B, N, 3) over `steps` (default config.sampling_steps)."""
         steps = steps or self.config.sampling_steps
         B = condition.shape[0]
-        x = self.reset_source(tool_points, generator)
+        x = self.reset_source(tool_points, condition, generator)
         dt = 1.0 / steps
         for k in range(steps):
             t = torch.full((B,), k * dt, dtype=x.dtype)

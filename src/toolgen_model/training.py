@@ -72,10 +72,10 @@ def plot_curves(history: list[dict], path: Path) -> None:
 
     epochs = [h["epoch"] for h in history]
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
-    for key in ("reset", "score", "path"):
+    for key in ("reset", "centre", "score", "path"):
         axes[0].plot(epochs, [h[key] for h in history], label=f"train {key}")
     val = [h for h in history if "val_total" in h]
-    for key in ("reset", "score", "path"):
+    for key in ("reset", "centre", "score", "path"):
         axes[0].plot([h["epoch"] for h in val], [h[f"val_{key}"] for h in val], "--", label=f"val {key}")
     axes[0].set_yscale("log")
     axes[0].set_title("losses")

@@ -190,9 +190,13 @@ class PlannerNode(Node):
             response.success, response.error_code = False, Response.INTERNAL_ERROR
             response.message = f"internal error: {exc!r}"
         response.timings.append(StageTiming(stage="total", seconds=time.perf_counter() - start))
-        level = self.get_logger().info if response.success else self.get_logger().warning
-        level(f"request answered with code {response.error_code} in {time.perf_counter() - start:.2f} s: "
-              f"{response.message}")  # fmt: skip
+        seconds = time.perf_counter() - start
+        line = f"request answered with code {response.error_code} in {seconds:.2f} s: {response.message}"
+        # rclpy refuses two severities from one call site, hence two calls.
+        if response.success:
+            self.get_logger().info(line)
+        else:
+            self.get_logger().warning(line)
         return response
 
 

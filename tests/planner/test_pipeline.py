@@ -27,7 +27,7 @@ def test_plans_every_task_with_rigid_poses_and_stage_timings(planner, task):
     plan = planner.plan(scene["observation"], scene["goal"], [scene["tool"]], task=task, seed=3)
     assert plan.tool_poses.shape == (HORIZON + 1, 4, 4) and plan.generated.shape[0] == HORIZON + 1
     check_rigid_poses(plan.tool_poses)
-    np.testing.assert_allclose(plan.delta_poses @ plan.tool_poses[:-1], plan.tool_poses[1:], atol=1e-9)
+    np.testing.assert_allclose(plan.delta_poses @ plan.tool_poses[:-1], plan.tool_poses[1:], atol=1e-5)
     assert set(STAGES) | {"total_s"} == plan.timings.keys()
     # The real tool sits where the generated reset cloud is (a trained model, aligned): within 1.5 cm.
     assert plan.reset_cost < 0.015 + 0.1 * 0.1

@@ -143,6 +143,16 @@ def test_task_samplers(task):
     assert tool_bottom > a.particles[:, 2].max() - 0.005  # the reset pose starts above the dough
 
 
+def test_every_scripted_skill_fits_the_horizon():
+    """Long roll strokes of large doughs once needed 51 steps (seeds 39, 47, 49): fewer passes now."""
+    config = sim_config("cpu")
+    for task in TASKS:
+        for seed in range(60):
+            actions = scripted_actions(sample_task(task, seed, 256), HORIZON, config.max_step_translation_m)
+            assert actions.shape == (HORIZON, 6)
+            assert np.abs(actions[:, :3]).sum() > 0.05  # a real motion, not cut to nothing
+
+
 def test_roll_goal_keeps_the_volume_and_cut_goal_moves_one_piece():
     roll = sample_task("roll", 3, 4096)
     extent = roll.goal.max(0) - roll.goal.min(0)
