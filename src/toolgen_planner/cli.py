@@ -87,8 +87,8 @@ def _cmd_generate(args) -> int:
     if not args.tool and not args.candidates:
         print("toolgen generate: give --tool or --candidates", file=sys.stderr)
         return EXIT_BAD_INPUT
-    tools = [load_cloud(path) for path in (args.candidates or [args.tool])]
     observation, goal = load_cloud(args.observation), load_cloud(args.goal)
+    tools = [load_cloud(path) for path in (args.candidates or [args.tool])]
     planner = ToolGenPlanner.load(_planner_config(args))
     plan = planner.plan(observation, goal, tools, task=args.task or "", seed=args.seed)
     report = plan.to_json(include_clouds=True)

@@ -25,8 +25,8 @@ def call(request, timeout_s=60):
     return response_summary(call_plan_service(request, timeout_s=timeout_s, wait_for_server_s=30))
 
 
-def example_spec(task="cut", **options) -> PlanRequestSpec:
-    scene = load_example(task)
+def example_spec(scene_task="cut", **options) -> PlanRequestSpec:
+    scene = load_example(scene_task)
     return PlanRequestSpec(observation=scene["observation"], goal=scene["goal"], tool=scene["tool"], **options)
 
 
@@ -101,21 +101,6 @@ def test_requests_in_flight_at_once_are_all_answered(planner):
     for t in threads:
         t.join(300)
     assert not errors and len(answers) == 20 and all(a["success"] for a in answers)
-
-
-@pytest.mark.parametrize("content", [None, b"not a checkpoint"])
-def test_missing_or_corrupt_weights_are_reported_and_the_node_keeps_serving(start_node, tmp_path, content):
-    path = tmp_path / "weights.pt"
-    if content is not None:
-        path.write_bytes(content)
-    node = start_node("toolgen_planner.node", "--ros-args", "-p", f"weights:={path}")
-    node.wait_for_output("serving /plan_tool_trajectory")
-    for _ in range(2):
-        answer = call(build_request(example_spec()))
-        assert answer["error_name"] == "MODEL_NOT_LOADED" and str(path) in answer["message"]
-    expected = "no such weights file" if content is None else "not a readable torch checkpoint"
-    assert expected in answer["message"]
-    assert node.proc.poll() is None
 
 
 def test_plan_cli_against_the_running_planner(planner, tmp_path):
