@@ -10,8 +10,22 @@ from toolgen_common.validation import ConfigError, check_choice, check_range
 RESET_SOURCES = ("tool", "gaussian")
 
 
+class _DictConfig:
+    """to_dict / from_dict of a config dataclass (checkpoints and YAML files store configs as dicts)."""
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict):
+        unknown = set(values) - {f.name for f in fields(cls)}
+        if unknown:
+            raise ConfigError(f"unknown {cls.__name__} fields {sorted(unknown)}")
+        return cls(**values)
+
+
 @dataclass(frozen=True)
-class ModelConfig:
+class ModelConfig(_DictConfig):
     """Sizes of the three networks. Clouds are resampled to these sizes; positions are in the model frame
     (centred at the dough centroid, divided by the radius of the dough + goal cloud)."""
 
@@ -42,20 +56,9 @@ class ModelConfig:
             else:
                 check_range(f.name, getattr(self, f.name), 1, 100000, integer=True)
 
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, values: dict) -> ModelConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = set(values) - known
-        if unknown:
-            raise ConfigError(f"unknown model config fields {sorted(unknown)}")
-        return cls(**values)
-
 
 @dataclass(frozen=True)
-class TrainConfig:
+class TrainConfig(_DictConfig):
     """Training schedule and augmentation. An epoch is one pass over the training demos."""
 
     epochs: int = 300
@@ -94,14 +97,3 @@ class TrainConfig:
         for name in (*weights, "cloud_noise_m", "reset_noise_m"):
             check_range(name, getattr(self, name), 0.0)
         check_range("max_partial_view", self.max_partial_view, 0.0, 0.9)
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, values: dict) -> TrainConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = set(values) - known
-        if unknown:
-            raise ConfigError(f"unknown training config fields {sorted(unknown)}")
-        return cls(**values)
