@@ -202,32 +202,26 @@ def _icp_reset(R, t, tool: ToolCloud, generated0, iters):
     return R, t
 
 
-def _optimise_reset(tool, dough, generated0, config, gen, start=None):
-    """(R, t) of T_0. start: (R (3, 3), t (3,)) of a pose found before (fast optimiser only): the starts and the
-    ICP stage are skipped and only the refinement and the polish run from it."""
+def _optimise_reset(tool, dough, generated0, config, gen):
     if config.method == "paper":
         q, t = _random_starts(config.num_reset_inits, tool, generated0, config, gen)
         q, t, cost = _adam_reset(q, t, tool, generated0, dough, config, config.paper_reset_iters, config.paper_reset_lr)
         best = int(cost.argmin())
         return geo.quat_to_matrix(q[best]), t[best]
 
-    if start is None:
-        n = max(config.num_reset_inits, config.fast_min_inits)
-        q, t = _random_starts(n, tool, generated0, config, gen)
-        q_pca, t_pca = _principal_axis_starts(tool, generated0)
-        q, t = torch.cat([q_pca, q]), torch.cat([t_pca, t])
-        gen_s, dough_s = _subsample(generated0, config.fast_points, gen), _subsample(dough, config.fast_points, gen)
-        R, t = _icp_reset(geo.quat_to_matrix(q), t, tool, gen_s, config.fast_icp_iters)
-        keep = reset_cost(R, t, tool, gen_s, dough_s, config.lambda_collision).argsort()[: config.fast_keep]
-        R, t = R[keep], t[keep]
-    else:
-        R, t = start[0][None], start[1][None]
+    n = max(config.num_reset_inits, config.fast_min_inits)
+    q, t = _random_starts(n, tool, generated0, config, gen)
+    q_pca, t_pca = _principal_axis_starts(tool, generated0)
+    q, t = torch.cat([q_pca, q]), torch.cat([t_pca, t])
+    gen_s, dough_s = _subsample(generated0, config.fast_points, gen), _subsample(dough, config.fast_points, gen)
+    R, t = _icp_reset(geo.quat_to_matrix(q), t, tool, gen_s, config.fast_icp_iters)
+    keep = reset_cost(R, t, tool, gen_s, dough_s, config.lambda_collision).argsort()[: config.fast_keep]
     # The collision term moves the pose only slightly off the alignment optimum: a short full-objective
     # refinement of the best starts, on clouds of `fast_refine_points`.
     gen_r, dough_r = (_subsample(x, config.fast_refine_points, gen) for x in (generated0, dough))
     q, t, _ = _adam_reset(
-        geo.matrix_to_quat(R),
-        t,
+        geo.matrix_to_quat(R[keep]),
+        t[keep],
         tool,
         gen_r,
         dough_r,
@@ -362,21 +356,16 @@ class ResetAlignment:
     seconds: float
 
 
-def align_reset(
-    tool, observation, generated0, config: PoseOptConfig | None = None, start_pose=None, **overrides
-) -> ResetAlignment:
-    """The reset stage of Alg. 1 alone: T_0 of the real tool (N, 3) against one generated cloud (M, 3); with
-    `start_pose` (4, 4) the fast optimiser only refines that pose (see `_optimise_reset`)."""
+def align_reset(tool, observation, generated0, config: PoseOptConfig | None = None, **overrides) -> ResetAlignment:
+    """The reset stage of Alg. 1 alone: T_0 of the real tool (N, 3) against one generated cloud (M, 3)."""
     config = replace(config or PoseOptConfig(), **overrides)
     tool, dough, generated = validate_inputs(tool, observation, np.asarray(generated0)[None], 0)
     gen = torch.Generator().manual_seed(config.seed)
     dough = _subsample(dough, config.max_dough_points, gen)
     tool = ToolCloud(tool)
     start = time.perf_counter()
-    given = None if start_pose is None else torch.as_tensor(np.asarray(start_pose), dtype=DTYPE)
     with torch.inference_mode(False):
-        R0, p0 = _optimise_reset(tool, dough, generated[0], config, gen,
-                                 None if given is None else (given[:3, :3], given[:3, 3]))  # fmt: skip
+        R0, p0 = _optimise_reset(tool, dough, generated[0], config, gen)
         with torch.no_grad():
             cost = float(reset_cost(R0[None], p0[None], tool, generated[0], dough, config.lambda_collision)[0])
             fit = float(tool.one_way_cd(generated[0][None], R0[None], p0[None])[0])
