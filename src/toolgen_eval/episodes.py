@@ -8,9 +8,9 @@ import time
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from toolgen_common import HORIZON
+from toolgen_common.poses import pose_matrix
 
 
 @dataclass(frozen=True)
@@ -24,12 +24,6 @@ class EpisodeSpec:
     @property
     def key(self) -> tuple:
         return (self.method, self.setting, self.task, self.tool, self.goal_seed)
-
-
-def pose_matrix_7(pose: np.ndarray) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = Rotation.from_quat(pose[3:]).as_matrix(), pose[:3]
-    return T
 
 
 def run_episode(spec: EpisodeSpec, planner, config, threads: int | None = None) -> dict:
@@ -60,7 +54,8 @@ def run_episode(spec: EpisodeSpec, planner, config, threads: int | None = None) 
         dough = sim.particles()[0]
         frame = dough_frame(dough)
         to_dough = np.linalg.inv(frame)
-        parked = to_dough @ pose_matrix_7(instance.initial_tool_pose)  # tool frame -> dough frame, as parked
+        park = instance.initial_tool_pose
+        parked = to_dough @ pose_matrix(park[:3], park[3:])  # tool frame -> dough frame, as parked
         observed_tool = tool.points @ parked[:3, :3].T + parked[:3, 3]
         plan = planner.plan(dough - frame[:3, 3], goal - frame[:3, 3], [observed_tool], task=spec.task,
                             seed=config.seed)  # fmt: skip

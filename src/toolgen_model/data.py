@@ -16,6 +16,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from toolgen_common.dataset import DatasetError, Demo
+from toolgen_common.geometry import quat_to_matrix
 from toolgen_model.config import ModelConfig, TrainConfig
 from toolgen_model.scene import canonical_tool, scene_frame, to_model
 
@@ -86,14 +87,7 @@ class Batch:
 
 def random_rotations(n: int, g: torch.Generator) -> torch.Tensor:
     """n uniformly random rotations (n, 3, 3) (normalised Gaussian quaternions)."""
-    q = torch.randn(n, 4, generator=g)
-    q = q / q.norm(dim=-1, keepdim=True)
-    x, y, z, w = q.unbind(-1)
-    return torch.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
-        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
-        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
-    ], -1).view(n, 3, 3)  # fmt: skip
+    return quat_to_matrix(torch.randn(n, 4, generator=g))
 
 
 def vertical_rotations(angles: torch.Tensor) -> torch.Tensor:
