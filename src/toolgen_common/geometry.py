@@ -100,6 +100,15 @@ def matrix_to_euler(R: torch.Tensor) -> torch.Tensor:
     return torch.stack([a, b, c], dim=-1)
 
 
+def orthonormalise(R: torch.Tensor) -> torch.Tensor:
+    """Nearest rotation (..., 3, 3) to a nearly orthonormal R (SVD, det-corrected); use it in float64 to make
+    float32 results rigid to float64 precision."""
+    U, _, Vh = torch.linalg.svd(R)
+    d = torch.det(U @ Vh)
+    D = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], dim=-1))
+    return U @ D @ Vh
+
+
 # ---------------------------------------------------------------- SE(3)
 def make_pose(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     """(..., 3, 3), (..., 3) -> (..., 4, 4)."""

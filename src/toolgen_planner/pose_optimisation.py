@@ -402,7 +402,8 @@ def align_tool(
             R, p = compose_deltas(R0, p0, deltas)
     timings["total_s"] = timings["reset_s"] + timings["deltas_s"]
 
-    poses = geo.make_pose(torch.cat([R0[None], R]), torch.cat([p0[None], p])).double()
+    rotations = geo.orthonormalise(torch.cat([R0[None], R]).double())
+    poses = geo.make_pose(rotations, torch.cat([p0[None], p]).double())
     delta_poses = poses[1:] @ geo.pose_inverse(poses[:-1])
     if not (np.isfinite(j_reset) and np.isfinite(j_delta) and torch.isfinite(poses).all()):
         raise OptimisationFailedError(f"non-finite result (J_reset {j_reset}, J_delta {j_delta})")
