@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import torch
@@ -39,10 +40,10 @@ def save_model(path: str | Path, net: ToolGenNet, metadata: dict, extra: dict | 
 
 def read_checkpoint(path: str | Path) -> dict:
     path = Path(path)
-    if not path.is_file():
+    if not path.exists() or path.is_dir():
         raise CheckpointError(f"{path}: no such weights file")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
+    try:  # read whole first: a pipe or other unseekable file works too
+        payload = torch.load(io.BytesIO(path.read_bytes()), map_location="cpu", weights_only=True)
     except Exception as exc:  # torch.load raises many types for a damaged file; all mean the same here
         raise CheckpointError(f"{path}: not a readable torch checkpoint ({type(exc).__name__}: {exc})") from exc
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:

@@ -32,7 +32,7 @@ def _cmd_train(args) -> int:
     from toolgen_model.training import train
 
     model_config, train_config = load_configs(args.config, args.epochs, args.time_limit_min, args.seed)
-    run = train(args.data, args.out, model_config, train_config, resume=args.resume)
+    run = train(args.data, args.out, model_config, train_config, resume=args.resume, init=args.init)
     report = {"out": str(run.out), "minutes": round(run.minutes, 1), "epochs": len(run.history), "best": run.best}
     if args.ship:
         from toolgen_model.model_card import ship
@@ -52,5 +52,11 @@ def register(commands, bench) -> None:
     p.add_argument("--time-limit-min", type=float, help="stop with a checkpoint after this many minutes")
     p.add_argument("--seed", type=int, help=f"default {config_default(TrainConfig, 'seed')}")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt (same configs)")
+    p.add_argument(
+        "--init",
+        metavar="WEIGHTS",
+        help="start from this model checkpoint's weights (fine-tuning; "
+        "a new schedule from the config; ignored when --resume finds OUT/last.pt)",
+    )
     p.add_argument("--ship", help="then copy the best weights here (e.g. data/weights/toolgen.pt) with a model card")
     p.set_defaults(func=_cmd_train)

@@ -24,7 +24,7 @@ def model_card(metadata: dict, model_config: dict, history: list[dict]) -> str:
   tasks {", ".join(metadata.get("tasks", []))}; one training tool per task: {", ".join(metadata.get("tool_names", []))}.
 - Training: {epochs} epochs ({epochs * steps_per_epoch:.0f} steps of {train.get("batch_size")} demos) in
   {seconds / 60:.1f} min on this 2-core CPU ({epochs * steps_per_epoch / max(seconds, 1e-9):.2f} steps/s);
-  best validation at epoch {metadata.get("epoch")} (these weights).
+  best validation at epoch {metadata.get("epoch")} (these weights).{_origin_line(metadata, seconds)}
 - Validation (held-out demos, unaugmented): G_reset Chamfer {validation.get("reset_chamfer_mm", float("nan")):.2f} mm
   (one sample against the true reset cloud; mean of the two one-way mean distances), G_path per-step Chamfer
   {validation.get("path_chamfer_mm", float("nan")):.2f} mm (from the true reset cloud, mean over the 50 steps),
@@ -43,6 +43,19 @@ Model: `{json.dumps(model_config)}`
 
 Training: `{json.dumps(train)}`
 """
+
+
+def _origin_line(metadata: dict, seconds: float) -> str:
+    origin = metadata.get("initialised_from")
+    if not origin:
+        return ""
+    before = origin["metadata"]
+    minutes = before.get("minutes", 0.0)
+    return (
+        f"\n- Started from `{origin['path']}` ({before.get('epochs_done', before.get('epoch'))} epochs, "
+        f"{minutes:.1f} min, command `{before.get('command')}`): {minutes + seconds / 60:.1f} min of "
+        "training in all."
+    )
 
 
 def ship(run_dir: str | Path, weights: str | Path) -> tuple[Path, Path]:

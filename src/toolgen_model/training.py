@@ -100,8 +100,11 @@ def train(
     train_config: TrainConfig | None = None,
     resume: bool = False,
     log=None,
+    init: str | Path | None = None,
 ) -> TrainingRun:
-    """Train on the 'train' split of `data_dir`, validate on its 'test' split; see the module docstring."""
+    """Train on the 'train' split of `data_dir`, validate on its 'test' split; see the module docstring.
+    init: a model checkpoint (same ModelConfig) whose weights start a new run (fine-tuning with a new schedule);
+    ignored when resuming from last.pt."""
     log = log or (lambda line: print(line, file=sys.stderr, flush=True))
     model_config, train_config = model_config or ModelConfig(), train_config or TrainConfig()
     out = Path(out_dir)
@@ -119,7 +122,7 @@ def train(
     g = torch.Generator().manual_seed(train_config.seed)
     history: list[dict] = []
     best: dict | None = None
-    start_epoch, elapsed_before = 0, 0.0
+    start_epoch, elapsed_before, origin = 0, 0.0, None
     if resume and last_path.is_file():
         state = read_checkpoint(last_path)
         same = {k: v for k, v in train_config.to_dict().items() if k != "time_limit_min"}
@@ -133,9 +136,18 @@ def train(
         g.set_state(state["generator"])
         history, best = state["history"], state["best"]
         start_epoch, elapsed_before = state["epoch"], state["elapsed_s"]
+        origin = state["metadata"].get("initialised_from")
         log(f"[train] resuming {last_path} at epoch {start_epoch}")
-    elif resume:
-        log(f"[train] nothing to resume in {out}; starting")
+    else:
+        if resume:
+            log(f"[train] nothing to resume in {out}; starting")
+        if init is not None:
+            initial = read_checkpoint(init)
+            if initial["model_config"] != model_config.to_dict():
+                raise CheckpointError(f"{init}: its model config differs from this run's; cannot start from it")
+            net.load_state_dict(initial["state_dict"])
+            origin = {"path": str(init), "metadata": initial["metadata"]}
+            log(f"[train] starting from the weights of {init}")
     out.mkdir(parents=True, exist_ok=True)
 
     n = len(data)
@@ -146,11 +158,16 @@ def train(
         "tasks": sorted(set(data.tasks)), "tool_names": list(data.tool_names), "profile": manifest.get("profile"),
         "train_config": train_config.to_dict(), "commit": git_commit(), "command": " ".join(["toolgen", *sys.argv[1:]]),
     }  # fmt: skip
+    if origin is not None:
+        metadata["initialised_from"] = origin
     log(f"[train] {n} training / {len(val_demos)} validation demos, tools {data.tool_names}, "
         f"{steps_per_epoch} steps per epoch, {train_config.epochs} epochs")  # fmt: skip
     started = time.perf_counter()
     net.train()
     epoch = start_epoch
+    if train_config.time_limit_min > 0 and elapsed_before > 60 * train_config.time_limit_min:
+        log(f"[train] {last_path} already used its time limit of {train_config.time_limit_min} min; nothing to do")
+        start_epoch = train_config.epochs
     for epoch in range(start_epoch, train_config.epochs):
         sums: dict[str, float] = {}
         order = torch.randperm(n, generator=g)

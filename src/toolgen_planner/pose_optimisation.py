@@ -202,17 +202,21 @@ def _icp_reset(R, t, tool: ToolCloud, generated0, iters):
     return R, t
 
 
-def _optimise_reset(tool, dough, generated0, config, gen):
-    if config.method == "paper":
+def _optimise_reset(tool, dough, generated0, config, gen, starts=None):
+    """Best (R, t) of J_reset; `starts` (B, 4, 4) replace the random and principal-axis starts when given."""
+    if starts is not None:
+        q, t = geo.matrix_to_quat(starts[:, :3, :3]), starts[:, :3, 3]
+    elif config.method == "paper":
         q, t = _random_starts(config.num_reset_inits, tool, generated0, config, gen)
+    else:
+        q, t = _random_starts(max(config.num_reset_inits, config.fast_min_inits), tool, generated0, config, gen)
+        q_pca, t_pca = _principal_axis_starts(tool, generated0)
+        q, t = torch.cat([q_pca, q]), torch.cat([t_pca, t])
+    if config.method == "paper":
         q, t, cost = _adam_reset(q, t, tool, generated0, dough, config, config.paper_reset_iters, config.paper_reset_lr)
         best = int(cost.argmin())
         return geo.quat_to_matrix(q[best]), t[best]
 
-    n = max(config.num_reset_inits, config.fast_min_inits)
-    q, t = _random_starts(n, tool, generated0, config, gen)
-    q_pca, t_pca = _principal_axis_starts(tool, generated0)
-    q, t = torch.cat([q_pca, q]), torch.cat([t_pca, t])
     gen_s, dough_s = _subsample(generated0, config.fast_points, gen), _subsample(dough, config.fast_points, gen)
     R, t = _icp_reset(geo.quat_to_matrix(q), t, tool, gen_s, config.fast_icp_iters)
     keep = reset_cost(R, t, tool, gen_s, dough_s, config.lambda_collision).argsort()[: config.fast_keep]
@@ -356,8 +360,11 @@ class ResetAlignment:
     seconds: float
 
 
-def align_reset(tool, observation, generated0, config: PoseOptConfig | None = None, **overrides) -> ResetAlignment:
-    """The reset stage of Alg. 1 alone: T_0 of the real tool (N, 3) against one generated cloud (M, 3)."""
+def align_reset(
+    tool, observation, generated0, config: PoseOptConfig | None = None, starts=None, **overrides
+) -> ResetAlignment:
+    """The reset stage of Alg. 1 alone: T_0 of the real tool (N, 3) against one generated cloud (M, 3).
+    starts: optional (B, 4, 4) initial poses searched instead of the random and principal-axis ones."""
     config = replace(config or PoseOptConfig(), **overrides)
     tool, dough, generated = validate_inputs(tool, observation, np.asarray(generated0)[None], 0)
     gen = torch.Generator().manual_seed(config.seed)
@@ -365,7 +372,8 @@ def align_reset(tool, observation, generated0, config: PoseOptConfig | None = No
     tool = ToolCloud(tool)
     start = time.perf_counter()
     with torch.inference_mode(False):
-        R0, p0 = _optimise_reset(tool, dough, generated[0], config, gen)
+        given = None if starts is None else torch.as_tensor(np.asarray(starts), dtype=DTYPE).reshape(-1, 4, 4)
+        R0, p0 = _optimise_reset(tool, dough, generated[0], config, gen, given)
         with torch.no_grad():
             cost = float(reset_cost(R0[None], p0[None], tool, generated[0], dough, config.lambda_collision)[0])
             fit = float(tool.one_way_cd(generated[0][None], R0[None], p0[None])[0])

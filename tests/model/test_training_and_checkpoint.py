@@ -45,6 +45,16 @@ def test_tiny_training_lowers_the_loss_and_resumes(tiny_dataset, tmp_path):
     with pytest.raises(CheckpointError, match="other configs"):
         train(tiny_dataset, tmp_path / "resumed", TINY, other, resume=True)
 
+    # Fine-tuning from the finished run starts at its loss, not at a fresh network's; the card says so.
+    tune = TrainConfig(**{**config.to_dict(), "epochs": 2, "learning_rate": 1e-4, "min_learning_rate": 1e-5})
+    tuned = train(tiny_dataset, tmp_path / "tuned", TINY, tune, init=tmp_path / "run" / "model.pt")
+    assert tuned.history[0]["total"] < 0.8 * first["total"], (tuned.history[0], first)
+    card = ship(tmp_path / "tuned", tmp_path / "shipped" / "tuned.pt")[1].read_text()
+    assert f"Started from `{tmp_path / 'run' / 'model.pt'}`" in card
+    with pytest.raises(CheckpointError, match="model config differs"):
+        train(tiny_dataset, tmp_path / "bad", ModelConfig(**{**TINY.to_dict(), "path_width": 40}), tune,
+              init=tmp_path / "run" / "model.pt")  # fmt: skip
+
 
 def test_checkpoint_round_trip_and_damaged_files(tmp_path):
     torch.manual_seed(0)
