@@ -52,7 +52,8 @@ def _worker_run(spec: EpisodeSpec, config: EvalConfig, weights: str | None, thre
         from toolgen_planner.config import PlannerConfig
         from toolgen_planner.pipeline import ToolGenPlanner
 
-        planner_config = replace(PlannerConfig(reset_samples=config.reset_samples, threads=threads),
+        planner_config = replace(PlannerConfig(reset_samples=config.reset_samples, reset_search=config.reset_search,
+                                                 threads=threads),
                                  **({"weights": weights} if weights else {}))  # fmt: skip
         _WORKER["planner"] = ToolGenPlanner.load(planner_config)
     return run_episode(spec, _WORKER.get("planner"), config, threads)
@@ -72,6 +73,10 @@ def evaluate(methods, settings, tasks, out_dir, config: EvalConfig | None = None
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     log = out / "episodes.jsonl"
+    recorded, settings_now = out / "config.json", {"config": vars(config), "weights": weights}
+    if recorded.is_file() and json.loads(recorded.read_text()) != settings_now:
+        raise ValueError(f"{out} holds episodes of another configuration ({recorded}); use another --out")
+    recorded.write_text(json.dumps(settings_now, indent=1) + "\n")
     specs = plan_episodes(methods, settings, tasks, config)
     done = finished(log)
     todo = [s for s in specs if s.key not in done]

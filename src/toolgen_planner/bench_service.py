@@ -36,6 +36,7 @@ def run_benchmark(requests: int = 100, reset_samples: int = 1) -> dict:
         call_all_at_once([build_request(spec)] * 5, clients=1)  # warm-up (also waits for the weights)
         report["rss_mb_after_warmup"] = round(resident_mb(node.pid), 1)
         for name, clients in (("one_client", 1), ("one_shot_clients", requests)):
+            print(f"[bench] {requests} requests in flight from {clients} client(s)...", file=sys.stderr, flush=True)
             start = time.perf_counter()
             answers = call_all_at_once([build_request(spec)] * requests, clients=clients)
             report[name] = {
@@ -44,6 +45,7 @@ def run_benchmark(requests: int = 100, reset_samples: int = 1) -> dict:
                 "wall_s": round(time.perf_counter() - start, 1),
             }
             report[f"rss_mb_after_{name}"] = round(resident_mb(node.pid), 1)
+            print(f"[bench] {report[name]}", file=sys.stderr, flush=True)
     finally:
         node.terminate()
         node.wait(timeout=20)

@@ -79,7 +79,7 @@ class PlannerConfig:
     # (keeps the orientation the model meant, even for near-symmetric tools). "global": the optimiser's search
     # from random and principal-axis starts; samples are ranked by a coarse search (rank_inits starts on
     # rank_points points) and the best is aligned in full.
-    reset_search: str = "correspondence"
+    reset_search: str = "global"
     rank_inits: int = 16
     rank_points: int = 100
     sampling_steps: int = 0  # Heun steps of G_reset (0: the model's own)

@@ -4,8 +4,8 @@ Inputs (metres): the dough P^o and the goal P^g in the dough frame, and one or m
 tool frame; clouds of any size are resampled to the model's sizes. Steps and their timing keys:
   score_s           D_score rates every candidate tool; the best is used (one tool: it is scored and used)
   reset_generate_s  G_reset draws `reset_samples` clouds P^gen_0 of that tool at the reset pose
-  reset_align_s     the real tool is aligned to each (J_reset; by default from the Kabsch fit of the point
-                    pairs G_reset keeps, see PlannerConfig.reset_search); the sample it fits best is kept -> T_0
+  reset_align_s     the real tool is aligned to each (J_reset; a global search, or a local one from the Kabsch
+                    fit of the point pairs G_reset keeps: PlannerConfig.reset_search); the best fit is kept -> T_0
   path_generate_s   G_path's per-point flows of P^gen_0, a weighted SVD per step -> P^gen_1..H
   path_align_s      the real tool is aligned along P^gen_1..H (J_delta) -> T_1..T_H
 Outputs: poses of the chosen tool cloud's frame in the dough frame (`Plan`).
