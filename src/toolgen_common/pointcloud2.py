@@ -144,6 +144,10 @@ def cloud_to_numpy(
                 f"{name}: field {f.name!r} (offset {f.offset}, {dtype.itemsize} bytes) does not fit in "
                 f"point_step {point_step}"
             )
+    spans = sorted((by_name[w].offset, by_name[w].offset + _DATATYPES[by_name[w].datatype].itemsize, w) for w in wanted)
+    for (_, end, first), (start, _, second) in zip(spans, spans[1:]):
+        if start < end:
+            raise CloudLayoutError(f"{name}: fields {first!r} and {second!r} overlap (offsets {spans})")
     for axis in "xyz":
         if by_name[axis].datatype not in (PointField.FLOAT32, PointField.FLOAT64):
             raise CloudLayoutError(f"{name}: field {axis!r} must be FLOAT32 or FLOAT64")

@@ -75,6 +75,19 @@ class PlanInputs:
     lambda_regularisation: float
 
 
+MAX_RESET_INITS = 1000  # num_reset_inits above this is refused (0 = the default)
+MAX_CANDIDATE_TOOLS = 32
+MAX_LAMBDA = 1000.0
+SHOWN_CHARACTERS = 64  # strings from a request are echoed up to this length
+
+
+def shown(text: str) -> str:
+    """A request string for a message: repr, cut to SHOWN_CHARACTERS with its full length named."""
+    if len(text) <= SHOWN_CHARACTERS:
+        return repr(text)
+    return f"{text[:SHOWN_CHARACTERS]!r}... ({len(text)} characters)"
+
+
 def _decode(msg, name: str) -> np.ndarray:
     if not msg.header.frame_id:
         raise PlanRequestError(Response.FRAME_MISMATCH, f"{name}: header.frame_id is empty")
@@ -91,20 +104,33 @@ def parse_plan_request(request: PlanToolTrajectory.Request) -> PlanInputs:
     if request.observation.header.frame_id != request.goal.header.frame_id:
         raise PlanRequestError(
             Response.FRAME_MISMATCH,
-            f"observation is in frame {request.observation.header.frame_id!r} but goal is in "
-            f"{request.goal.header.frame_id!r}; both must be in the dough frame",
+            f"observation is in frame {shown(request.observation.header.frame_id)} but goal is in "
+            f"{shown(request.goal.header.frame_id)}; both must be in the dough frame",
         )
+    if len(request.candidate_tools) > MAX_CANDIDATE_TOOLS:
+        raise PlanRequestError(Response.INVALID_OPTION, f"{len(request.candidate_tools)} candidate tools; at most "
+                               f"{MAX_CANDIDATE_TOOLS} are scored per request")  # fmt: skip
+    if request.num_reset_inits > MAX_RESET_INITS:
+        raise PlanRequestError(Response.INVALID_OPTION, f"num_reset_inits must be 0 (default) to "
+                               f"{MAX_RESET_INITS}, got {request.num_reset_inits}")  # fmt: skip
     if request.candidate_tools:
         tools = tuple(_decode(c, f"candidate_tools[{i}]") for i, c in enumerate(request.candidate_tools))
     else:
         tools = (_decode(request.tool, "tool"),)
     task = request.task.strip().lower()
     if task and task not in TASKS:
-        raise PlanRequestError(Response.UNKNOWN_TASK, f"unknown task {request.task!r}; expected one of {TASKS}")
+        raise PlanRequestError(Response.UNKNOWN_TASK, f"unknown task {shown(request.task)}; expected one of {TASKS}")
     for name in ("lambda_collision", "lambda_regularisation"):
         value = getattr(request, name)
-        if not math.isfinite(value) or value < 0:
-            raise PlanRequestError(Response.INVALID_OPTION, f"{name} must be finite and >= 0, got {value}")
+        if math.isnan(value):
+            raise PlanRequestError(Response.INVALID_OPTION, f"{name} is NaN")
+        if math.isinf(value):
+            raise PlanRequestError(Response.INVALID_OPTION, f"{name} is {value} (a float64 overflow?); "
+                                   f"allowed 0 (default) to {MAX_LAMBDA:g}")  # fmt: skip
+        if not 0 <= value <= MAX_LAMBDA:
+            raise PlanRequestError(
+                Response.INVALID_OPTION, f"{name} must be 0 (default) to {MAX_LAMBDA:g}, got {value}"
+            )
     return PlanInputs(
         frame_id=request.observation.header.frame_id,
         observation=observation,

@@ -65,3 +65,33 @@ def test_empty_frame_id_is_a_frame_error(problem):
     with pytest.raises(PlanRequestError, match="tool: header.frame_id is empty") as info:
         parse_plan_request(request)
     assert info.value.code == R.FRAME_MISMATCH
+
+
+def message_of(request) -> tuple[int, str]:
+    with pytest.raises(PlanRequestError) as info:
+        parse_plan_request(request)
+    return info.value.code, str(info.value)
+
+
+def test_limits_and_long_strings(problem):
+    code, message = message_of(build_request(PlanRequestSpec(num_reset_inits=1001, **problem)))
+    assert code == R.INVALID_OPTION and "0 (default) to 1000" in message
+    parse_plan_request(build_request(PlanRequestSpec(num_reset_inits=1000, **problem)))
+    code, message = message_of(build_request(PlanRequestSpec(candidate_tools=(problem["tool"],) * 33, **problem)))
+    assert code == R.INVALID_OPTION and "at most 32" in message
+    code, message = message_of(build_request(PlanRequestSpec(lambda_collision=1e308 * 10, **problem)))
+    assert code == R.INVALID_OPTION and "overflow" in message
+    code, message = message_of(build_request(PlanRequestSpec(lambda_collision=5000.0, **problem)))
+    assert code == R.INVALID_OPTION and "to 1000" in message
+
+    code, message = message_of(build_request(PlanRequestSpec(task="k" * 100_000, **problem)))
+    assert code == R.UNKNOWN_TASK and "(100000 characters)" in message and len(message) < 300
+    code, message = message_of(build_request(PlanRequestSpec(goal_frame_id="f" * 1_000_000, **problem)))
+    assert code == R.FRAME_MISMATCH and "(1000000 characters)" in message and len(message) < 300
+
+
+def test_overlapping_fields_are_malformed(problem):
+    request = build_request(PlanRequestSpec(**problem))
+    request.observation.fields[1].offset = 2  # y overlaps x
+    code, message = message_of(request)
+    assert code == R.MALFORMED_CLOUD and "overlap" in message
