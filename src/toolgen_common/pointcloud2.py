@@ -145,7 +145,7 @@ def cloud_to_numpy(
                 f"point_step {point_step}"
             )
     spans = sorted((by_name[w].offset, by_name[w].offset + _DATATYPES[by_name[w].datatype].itemsize, w) for w in wanted)
-    for (_, end, first), (start, _, second) in zip(spans, spans[1:]):
+    for (_, end, first), (start, _, second) in zip(spans, spans[1:], strict=False):
         if start < end:
             raise CloudLayoutError(f"{name}: fields {first!r} and {second!r} overlap (offsets {spans})")
     for axis in "xyz":
