@@ -15,21 +15,19 @@ def _cmd_execute(args) -> int:
     from toolgen_common.poses import load_tool_poses
     from toolgen_executor.limits import Q_READY
     from toolgen_executor.offline import plot_plan, pose_from_args, summary
-    from toolgen_executor.planning import TrajectoryPlanner
+    from toolgen_executor.planning import TrajectoryPlanner, goal_smoothing
 
     if not args.dry_run:
         print("toolgen execute: only --dry-run exists offline; on a robot send the action to the executor node "
               "(`toolgen launch executor`)", file=sys.stderr)  # fmt: skip
         return EXIT_BAD_INPUT
-    smoothing = SmoothingConfig(
-        waypoint_period_s=args.period, control_rate_hz=args.rate, limit_scale=args.limit_scale,
-        stop_at_waypoints=args.stop_at_waypoints,
-    )  # fmt: skip
-    planner = TrajectoryPlanner(ExecutorConfig(smoothing=smoothing))
+    base = SmoothingConfig(control_rate_hz=args.rate, limit_scale=args.limit_scale)
+    planner = TrajectoryPlanner(ExecutorConfig(smoothing=base))
     q_start = Q_READY if args.q_start is None else [float(v) for v in args.q_start]
-    plan = planner.plan(
-        load_tool_poses(args.poses), pose_from_args(args.dough_in_base), pose_from_args(args.tool_in_flange), q_start
-    )
+    tool_poses = load_tool_poses(args.poses)
+    smoothing = goal_smoothing(base, args.period, len(tool_poses), args.stop_at_waypoints)  # the node's rule
+    plan = planner.plan(tool_poses, pose_from_args(args.dough_in_base), pose_from_args(args.tool_in_flange), q_start,
+                        smoothing=smoothing)  # fmt: skip
     if args.plot:
         plot_plan(plan, args.plot)
     print(json.dumps(summary(plan), indent=2))

@@ -20,6 +20,10 @@ OUTPUT_MODES = ("joint_state", "joint_trajectory", "cartesian")
 END_LINKS = ("panda_link8", "panda_hand_tcp")
 
 
+MIN_CONTROL_CYCLES = 5  # a waypoint period shorter than this many control cycles is refused
+MAX_PLAN_SAMPLES = 100_000  # a plan longer than this many control samples is refused (memory, time)
+
+
 @dataclass(frozen=True)
 class SmoothingConfig:
     waypoint_period_s: float = WAYPOINT_PERIOD_S
@@ -31,6 +35,12 @@ class SmoothingConfig:
         check_range("limit_scale", self.limit_scale, 0.0, 1.0, low_inclusive=False)
         check_range("waypoint_period_s", self.waypoint_period_s, 0.0, low_inclusive=False)
         check_range("control_rate_hz", self.control_rate_hz, 0.0, 10000.0, low_inclusive=False)
+
+    def period_range(self, waypoints: int) -> tuple[float, float]:
+        """Allowed waypoint periods [s] for a goal of `waypoints` poses: at least MIN_CONTROL_CYCLES control
+        cycles per waypoint, at most MAX_PLAN_SAMPLES control samples in the whole plan."""
+        cycle = 1.0 / self.control_rate_hz
+        return MIN_CONTROL_CYCLES * cycle, MAX_PLAN_SAMPLES * cycle / max(1, waypoints - 1)
 
     @property
     def limits(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -85,6 +95,7 @@ class ExecutorConfig:
     tracking_abort_m: float = 0.03  # the tool further than this from its commanded path aborts the goal
     tracking_window_s: float = 0.3  # how far back a measurement may match the commanded path (its latency)
     joint_state_timeout_s: float = 2.0  # joint_states older than this: the robot is gone
+    path_tolerance_m: float = 0.005  # the smoothed tool motion may leave the planned path by this much
     base_frame: str = "panda_link0"
 
     def __post_init__(self):
@@ -94,5 +105,6 @@ class ExecutorConfig:
         check_range("tracking_abort_m", self.tracking_abort_m, 0.0, 10.0, low_inclusive=False)
         check_range("tracking_window_s", self.tracking_window_s, 0.0, 10.0)
         check_range("joint_state_timeout_s", self.joint_state_timeout_s, 0.0, 60.0, low_inclusive=False)
+        check_range("path_tolerance_m", self.path_tolerance_m, 0.0, 1.0, low_inclusive=False)
         if not self.base_frame:
             raise ConfigError("base_frame must not be empty")

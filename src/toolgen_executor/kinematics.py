@@ -56,6 +56,18 @@ def panda_urdf() -> str:
     return '<?xml version="1.0"?><robot name="panda">' + "".join(links + joints) + "</robot>"
 
 
+IK_CHUNK = 64  # waypoints per IK batch: a goal of H + 1 = 51 poses is one batch
+
+
+class PlanningStopped(Exception):
+    """Planning was interrupted by its `should_stop` (the goal was cancelled or superseded)."""
+
+
+def _check_stop(should_stop) -> None:
+    if should_stop is not None and should_stop():
+        raise PlanningStopped("planning interrupted")
+
+
 class UnreachableError(ValueError):
     """IK found no joint solution within tolerance and limits for some waypoints."""
 
@@ -117,27 +129,33 @@ class PandaKinematics:
         solution = solver.solve(pk.Transform3d(matrix=torch.as_tensor(targets, dtype=self.dtype)))
         return solution.solutions.numpy(), solution.converged.numpy()  # (N, S, 7), (N, S)
 
-    def solve_ik(self, targets, q_seed, config: IKConfig | None = None) -> IKResult:
+    def solve_ik(self, targets, q_seed, config: IKConfig | None = None, should_stop=None) -> IKResult:
         """Joint solutions for end-link poses `targets` (N, 4, 4) in panda_link0, in order.
 
         All waypoints are solved in one batch from `num_seeds` starts around `q_seed`; then, walking along
         the waypoints, the converged solution closest to the previous waypoint's is taken (so consecutive
         solutions stay on one branch). Waypoints without such a solution are re-solved seeded from the
         previous waypoint's solution. Solutions respect the joint limits. Never clips silently: check
-        `reachable`, or use `solve_ik_strict`.
+        `reachable`, or use `solve_ik_strict`. Waypoints are solved IK_CHUNK at a time; `should_stop()` is
+        asked before each chunk and each retry, and True raises PlanningStopped.
         """
         config = config or IKConfig()
         targets = np.asarray(targets, dtype=np.float64)
         q_seed = np.asarray(q_seed, dtype=np.float64)
         rng = np.random.default_rng(config.random_seed)
         seeds = np.clip(q_seed + rng.normal(scale=config.seed_std_rad, size=(config.num_seeds - 1, 7)), Q_MIN, Q_MAX)
-        solutions, converged = self._solve(targets, np.vstack([q_seed, seeds]), config)
+        parts = []
+        for first in range(0, len(targets), IK_CHUNK):
+            _check_stop(should_stop)
+            parts.append(self._solve(targets[first : first + IK_CHUNK], np.vstack([q_seed, seeds]), config))
+        solutions, converged = (np.concatenate([p[k] for p in parts]) for k in (0, 1))
         chosen = np.empty((len(targets), 7))
         previous = q_seed
         for i in range(len(targets)):
             in_limits = ((solutions[i] >= Q_MIN - 1e-9) & (solutions[i] <= Q_MAX + 1e-9)).all(axis=1)
             ok = converged[i] & in_limits
             if not ok.any():  # retry from the previous solution (and perturbations of it)
+                _check_stop(should_stop)
                 local, local_ok = self._solve(
                     targets[i : i + 1], np.vstack([previous, seeds - q_seed + previous]), config
                 )
@@ -157,9 +175,9 @@ class PandaKinematics:
         )
         return IKResult(q=chosen, position_error=position, rotation_error=rotation, reachable=reachable)
 
-    def solve_ik_strict(self, targets, q_seed, config: IKConfig | None = None) -> np.ndarray:
+    def solve_ik_strict(self, targets, q_seed, config: IKConfig | None = None, should_stop=None) -> np.ndarray:
         """solve_ik, raising UnreachableError (with indices and residuals) unless every waypoint is reachable."""
-        result = self.solve_ik(targets, q_seed, config)
+        result = self.solve_ik(targets, q_seed, config, should_stop)
         if not result.reachable.all():
             bad = np.flatnonzero(~result.reachable)
             raise UnreachableError(

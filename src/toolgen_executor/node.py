@@ -101,6 +101,7 @@ class ExecutorNode(Node):
             on_start=self._on_start, on_waypoint=self._on_waypoint, on_rest=self._on_rest,
         )  # fmt: skip
         self.core = StreamingCore(self.config, port)
+        self._tickets: dict[bytes, int] = {}  # goal id -> its ticket from core.supersede()
         self._server = ActionServer(
             self, ExecuteToolTrajectory, EXECUTE_ACTION, execute_callback=self._execute,
             goal_callback=lambda _: GoalResponse.ACCEPT, handle_accepted_callback=self._on_accepted,
@@ -177,7 +178,8 @@ class ExecutorNode(Node):
 
     # ---------------------------------------------------------------- goal handling
     def _on_accepted(self, goal_handle) -> None:
-        self.core.preempt()  # the streaming goal ends as PREEMPTED at its next sample
+        # The newest goal wins: every earlier one, streaming or waiting, ends PREEMPTED.
+        self._tickets[bytes(goal_handle.goal_id.uuid)] = self.core.supersede()
         goal_handle.execute()
 
     def _parse_goal(self, request) -> Goal:
@@ -227,9 +229,10 @@ class ExecutorNode(Node):
         def feedback(waypoint: int, error: float) -> None:
             goal_handle.publish_feedback(ExecuteToolTrajectory.Feedback(waypoint_index=waypoint, tracking_error=error))
 
+        ticket = self._tickets.pop(bytes(goal_handle.goal_id.uuid))
         try:
             goal = self._parse_goal(goal_handle.request)
-            outcome, _ = self.core.run(goal, lambda: goal_handle.is_cancel_requested, feedback)
+            outcome, _ = self.core.run(goal, lambda: goal_handle.is_cancel_requested, feedback, ticket)
             result.success = outcome is Outcome.OK
             result.error_code, result.message = _OUTCOME_CODES[outcome], outcome.value
         except Exception as exc:  # every failure becomes a result; the node keeps serving

@@ -13,7 +13,7 @@ import numpy as np
 
 from toolgen_common.poses import PoseError, check_rigid_poses
 from toolgen_executor.config import ExecutorConfig, SmoothingConfig
-from toolgen_executor.kinematics import PandaKinematics
+from toolgen_executor.kinematics import PandaKinematics, PlanningStopped
 from toolgen_executor.safety import LimitReport, LimitViolationError, check_samples
 from toolgen_executor.smoothing import JointTrajectory, smooth_waypoints
 
@@ -44,6 +44,44 @@ def validate_poses(poses, name: str = "tool_poses") -> np.ndarray:
         raise InvalidTrajectoryError(str(exc)) from exc
 
 
+def goal_smoothing(base: SmoothingConfig, period: float | None, poses: int, stop_at_waypoints: bool) -> SmoothingConfig:
+    """The smoothing of one goal: `base` with the goal's waypoint period (None or 0: the base one), which must lie
+    in base.period_range(poses); raises InvalidTrajectoryError naming the allowed range."""
+    low, high = base.period_range(poses)
+    if period is None or period == 0:
+        period = base.waypoint_period_s
+    elif not (np.isfinite(period) and low <= period <= high):
+        raise InvalidTrajectoryError(
+            f"waypoint_period must be 0 (default {base.waypoint_period_s:g} s) or {low:g} to {high:g} s for "
+            f"{poses} poses at {base.control_rate_hz:g} Hz, got {period}"
+        )
+    return SmoothingConfig(
+        waypoint_period_s=float(period), control_rate_hz=base.control_rate_hz, limit_scale=base.limit_scale,
+        stop_at_waypoints=stop_at_waypoints,
+    )  # fmt: skip
+
+
+class PathDeviationError(InvalidTrajectoryError):
+    """The smoothed motion leaves the planned tool path by more than the tolerance."""
+
+
+def path_deviation(positions, times, waypoint_positions, waypoint_times) -> tuple[float, int]:
+    """Largest distance [m] of the sampled tool positions (K, 3) at `times` (K,) from the straight segments
+    between consecutive waypoint positions (N, 3) reached at `waypoint_times` (N,), and the segment index where
+    it occurs. The approach to waypoint 0 is not part of the path."""
+    segment = np.searchsorted(waypoint_times, times, side="right") - 1
+    inside = (segment >= 0) & (segment < len(waypoint_times) - 1)
+    if not inside.any():
+        return 0.0, 0
+    k = segment[inside]
+    a, b, p = waypoint_positions[k], waypoint_positions[k + 1], positions[inside]
+    ab = b - a
+    u = np.clip(((p - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-18), 0.0, 1.0)
+    distance = np.linalg.norm(p - (a + u[:, None] * ab), axis=1)
+    worst = int(np.argmax(distance))
+    return float(distance[worst]), int(k[worst])
+
+
 def tool_to_flange_targets(tool_poses, dough_in_base, tool_in_flange) -> np.ndarray:
     """Flange poses in the base frame: base_T_flange = base_T_dough @ dough_T_tool @ (flange_T_tool)^-1."""
     return dough_in_base @ tool_poses @ np.linalg.inv(tool_in_flange)
@@ -69,10 +107,12 @@ class TrajectoryPlanner:
         dq_current=None,
         ddq_current=None,
         smoothing: SmoothingConfig | None = None,
+        should_stop=None,
     ) -> ExecutionPlan:
         """Plan from the arm's state (q, and dq, ddq when it is moving: a preempted goal) through the tool
         poses. `smoothing` overrides the configured one for this plan. Raises InvalidTrajectoryError,
-        UnreachableError (with waypoint indices) or LimitViolationError."""
+        UnreachableError (with waypoint indices) or LimitViolationError; PlanningStopped when `should_stop()`
+        turns True during IK (checked between IK batches) or before smoothing."""
         smoothing = smoothing or self.config.smoothing
         timings = {}
         start = time.perf_counter()
@@ -83,8 +123,10 @@ class TrajectoryPlanner:
         if q_current.shape != (7,) or not np.isfinite(q_current).all():
             raise InvalidTrajectoryError(f"q_current: expected 7 finite joint positions, got {q_current}")
         targets = tool_to_flange_targets(tool_poses, dough_in_base, tool_in_flange)
-        q_waypoints = self.kinematics.solve_ik_strict(targets, q_current, self.config.ik)
+        q_waypoints = self.kinematics.solve_ik_strict(targets, q_current, self.config.ik, should_stop)
         timings["ik_s"] = time.perf_counter() - start
+        if should_stop is not None and should_stop():
+            raise PlanningStopped("planning interrupted before smoothing")
 
         start = time.perf_counter()
         trajectory = smooth_waypoints(q_waypoints, q_current, smoothing, dq_current, ddq_current)
@@ -99,5 +141,13 @@ class TrajectoryPlanner:
         timings["checks_s"] = time.perf_counter() - start
         if report.first_violation:
             raise LimitViolationError(report.first_violation)
+        planned = (dough_in_base @ tool_poses)[:, :3, 3]
+        deviation, segment = path_deviation(positions, trajectory.t, planned, trajectory.waypoint_times)
+        if deviation > self.config.path_tolerance_m:
+            raise PathDeviationError(
+                f"the smoothed motion leaves the planned tool path by {deviation * 1e3:.1f} mm between waypoints "
+                f"{segment} and {segment + 1} (tolerance {self.config.path_tolerance_m * 1e3:g} mm): the period "
+                f"{smoothing.waypoint_period_s:g} s is too short for these steps within the limits"
+            )
         timings["total_s"] = timings["ik_s"] + timings["smoothing_s"] + timings["checks_s"]
         return ExecutionPlan(targets, q_waypoints, trajectory, positions, report, smoothing, timings)

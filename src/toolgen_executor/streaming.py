@@ -3,8 +3,10 @@
 A goal is planned from where the arm is (the measured state, or where a preempted goal left it, still moving),
 then streamed sample by sample at the control rate. Paths:
 - stream: every sample is sent at its time; a sample whose time has passed is dropped, never sent late;
-- preempt: a newer goal stops the streaming one at its next sample; the newer plan starts from that sample's
-  position, velocity and acceleration (handover), so the arm never stops in between;
+- preempt: the newest goal wins. Every goal takes a ticket when it arrives (`supersede`); a goal whose ticket
+  is no longer the newest ends PREEMPTED: a streaming one at its next sample, a waiting or planning one as
+  soon as it holds the motion. The newer plan starts from the last sent sample's position, velocity and
+  acceleration (handover), so the arm never stops in between;
 - cancel: the arm is brought to rest within the scaled limits (jerk-limited stop), then CANCELED;
 - tracking abort: the measured tool further than `tracking_abort_m` from its recent commanded path at a
   waypoint: come to rest, then TrackingError;
@@ -27,7 +29,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from toolgen_executor.config import ExecutorConfig, SmoothingConfig
-from toolgen_executor.planning import ExecutionPlan, InvalidTrajectoryError, TrajectoryPlanner
+from toolgen_executor.planning import (
+    ExecutionPlan,
+    InvalidTrajectoryError,
+    PlanningStopped,
+    TrajectoryPlanner,
+    goal_smoothing,
+)
 from toolgen_executor.safety import TrackingError, fresh_samples
 from toolgen_executor.smoothing import JointTrajectory, stop_trajectory
 
@@ -85,29 +93,24 @@ class StreamingCore:
         self.port = port
         self.planner = planner or TrajectoryPlanner(config)
         self._goal_lock = threading.Lock()
-        self._preempt_current: threading.Event | None = None  # set to stop the goal that holds the motion
+        self._newest = 0  # ticket of the newest goal; every other goal is superseded
         self._motion_lock = threading.Lock()  # one goal moves the arm at a time
         self._handover: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (q, dq, ddq), still moving
 
     # ------------------------------------------------------------------ goals
-    def preempt(self) -> None:
-        """A newer goal arrived: the goal that is streaming ends PREEMPTED at its next sample."""
+    def supersede(self) -> int:
+        """A new goal arrived: every earlier one, streaming, planning or waiting, ends PREEMPTED. Returns the
+        new goal's ticket (pass it to `run`)."""
         with self._goal_lock:
-            if self._preempt_current is not None:
-                self._preempt_current.set()
-            self._preempt_current = None
+            self._newest += 1
+            return self._newest
+
+    def _superseded(self, ticket: int) -> bool:
+        return ticket != self._newest
 
     def smoothing_for(self, goal: Goal) -> SmoothingConfig:
-        base = self.config.smoothing
-        period = goal.waypoint_period_s
-        if period is None or period == 0:
-            period = base.waypoint_period_s
-        elif not np.isfinite(period) or period < 0:
-            raise InvalidTrajectoryError(f"waypoint_period must be a positive number of seconds, got {period}")
-        return SmoothingConfig(
-            waypoint_period_s=float(period), control_rate_hz=base.control_rate_hz, limit_scale=base.limit_scale,
-            stop_at_waypoints=goal.stop_at_waypoints,
-        )  # fmt: skip
+        return goal_smoothing(self.config.smoothing, goal.waypoint_period_s, len(goal.tool_poses),
+                              goal.stop_at_waypoints)  # fmt: skip
 
     def check_goal(self, goal: Goal) -> SmoothingConfig:
         """Validate what does not need the arm (pose count, period); raises InvalidTrajectoryError."""
@@ -123,36 +126,39 @@ class StreamingCore:
         goal: Goal,
         cancel_requested: Callable[[], bool] = lambda: False,
         feedback: Callable[[int, float], None] = _ignore,
+        ticket: int | None = None,
     ) -> tuple[Outcome, ExecutionPlan | None]:
-        """Plan and stream one goal. Returns the outcome and the plan (None when preempted before planning);
-        raises InvalidTrajectoryError, UnreachableError, LimitViolationError, SmoothingError, TrackingError or
+        """Plan and stream one goal. ticket: from `supersede` when the goal arrived (None: take one now).
+        Returns the outcome and the plan (None when superseded before streaming); raises
+        InvalidTrajectoryError, UnreachableError, LimitViolationError, SmoothingError, TrackingError or
         NoRobotStateError (the arm is at rest whenever this raises after motion started).
         feedback(waypoint_index, tracking_error_m) is called at every waypoint."""
+        ticket = self.supersede() if ticket is None else ticket
         smoothing = self.check_goal(goal)
-        preempt = threading.Event()
-        try:
-            with self._motion_lock:  # waits for a preempted goal to hand over
-                with self._goal_lock:
-                    self._preempt_current = preempt
-                if preempt.is_set():
+        with self._motion_lock:  # waits for a superseded goal to stop streaming and hand over
+            if self._superseded(ticket):
+                return Outcome.PREEMPTED, None
+            handover, self._handover = self._handover, None
+            start = handover or (self._fresh_state(), np.zeros(7), np.zeros(7))
+            try:
+                plan = self.planner.plan(
+                    goal.tool_poses, goal.dough_in_base, goal.tool_in_flange, *start, smoothing=smoothing,
+                    should_stop=lambda: self._superseded(ticket) or cancel_requested(),
+                )  # fmt: skip
+            except PlanningStopped:
+                self._handover = handover  # untouched: the next goal takes it over
+                if self._superseded(ticket):
                     return Outcome.PREEMPTED, None
-                handover, self._handover = self._handover, None
-                start = handover or (self._fresh_state(), np.zeros(7), np.zeros(7))
-                try:
-                    plan = self.planner.plan(
-                        goal.tool_poses, goal.dough_in_base, goal.tool_in_flange, *start, smoothing=smoothing
-                    )
-                except Exception:
-                    if handover is not None:  # the preempted motion is still moving: bring it to rest
-                        self._stop_from(handover, smoothing)
-                    raise
-                first = 1 if handover is not None else 0  # a handed-over state was sent already
-                outcome = self._stream(plan, goal.tool_in_flange, preempt, cancel_requested, feedback, first)
-                return outcome, plan
-        finally:
-            with self._goal_lock:
-                if self._preempt_current is preempt:
-                    self._preempt_current = None
+                if handover is not None:
+                    self._stop_from(handover, smoothing)
+                return Outcome.CANCELED, None
+            except Exception:
+                if handover is not None:  # the preempted motion is still moving: bring it to rest
+                    self._stop_from(handover, smoothing)
+                raise
+            first = 1 if handover is not None else 0  # a handed-over state was sent already
+            outcome = self._stream(plan, goal.tool_in_flange, ticket, cancel_requested, feedback, first)
+            return outcome, plan
 
     # ------------------------------------------------------------------ robot state
     def _state_age(self) -> tuple[np.ndarray | None, float]:
@@ -178,7 +184,7 @@ class StreamingCore:
         raise NoRobotStateError(f"the last joint state is {age:.1f} s old (timeout {timeout:g} s): is the robot up?")
 
     # ------------------------------------------------------------------ streaming
-    def _stream(self, plan: ExecutionPlan, tool_in_flange, preempt, cancel_requested, feedback, first: int) -> Outcome:
+    def _stream(self, plan: ExecutionPlan, tool_in_flange, ticket, cancel_requested, feedback, first: int) -> Outcome:
         trajectory = plan.trajectory
         self.port.on_start(plan)
         dt = 1.0 / plan.smoothing.control_rate_hz
@@ -190,7 +196,7 @@ class StreamingCore:
             if cancel_requested():
                 self._stop(i, trajectory, plan.smoothing)
                 return Outcome.CANCELED
-            if preempt.is_set():
+            if self._superseded(ticket):
                 self._handover = (trajectory.q[i - 1], trajectory.dq[i - 1], trajectory.ddq[i - 1]) if i else None
                 return Outcome.PREEMPTED
             now = self.port.clock() - start

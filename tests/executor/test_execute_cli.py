@@ -32,6 +32,13 @@ def test_dry_run_reports_unreachable_waypoints(tmp_path):
     assert result.returncode == 2 and "unreachable" in result.stderr and "#0:" in result.stderr
 
 
+def test_dry_run_applies_the_nodes_waypoint_period_range(tmp_path):
+    tool_poses, _, _ = demo_tool_path(TrajectoryPlanner())
+    np.save(tmp_path / "poses.npy", tool_poses)
+    result = run_cli("execute", "--poses", str(tmp_path / "poses.npy"), "--dry-run", "--period", "0.001")
+    assert result.returncode == 2 and "0.05 to 20 s" in result.stderr, result.stderr
+
+
 def test_bench_executor_prints_the_promised_json():
     result = run_cli("bench", "executor", "--json", "--repeats", "3")
     assert result.returncode == 0, result.stderr

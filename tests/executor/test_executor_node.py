@@ -163,7 +163,9 @@ def test_cancel_brings_the_arm_to_rest_within_limits(graph):
     client, _ = graph
     client.commands.clear()
     handle, _ = client.send(make_goal())
-    time.sleep(1.5)
+    deadline = time.monotonic() + 60
+    while len(client.commands) < 50 and time.monotonic() < deadline:  # cancel while streaming, not planning
+        time.sleep(0.05)
     client._wait(handle.cancel_goal_async())
     result = client.result(handle)
     assert result.error_code == R.CANCELED, result.message

@@ -117,7 +117,7 @@ def test_cancel_brings_the_arm_to_rest_smoothly(planner, sweep):
 
 def preempted_while_moving(arm, core, goal, after_commands=40):
     """Run `goal` and preempt it (a newer goal arrived) after `after_commands` commands."""
-    arm.on_send = lambda count: core.preempt() if count == after_commands else None
+    arm.on_send = lambda count: core.supersede() if count == after_commands else None
     outcome, _ = core.run(goal)
     arm.on_send = None
     assert outcome is Outcome.PREEMPTED and len(arm.sent) == after_commands
@@ -185,8 +185,12 @@ def test_a_failed_plan_after_a_preemption_brings_the_moving_arm_to_rest(planner,
     [
         (lambda g: replace(g, tool_poses=np.zeros((0, 4, 4))), "empty"),
         (lambda g: replace(g, tool_poses=g.tool_poses[:10]), "expected 51 tool poses"),
-        (lambda g: replace(g, waypoint_period_s=-1.0), "positive number of seconds"),
-        (lambda g: replace(g, waypoint_period_s=float("nan")), "positive number of seconds"),
+        (lambda g: replace(g, waypoint_period_s=-1.0), "0.05 to 20 s for 51 poses at 100 Hz, got -1.0"),
+        (lambda g: replace(g, waypoint_period_s=float("nan")), "got nan"),
+        (lambda g: replace(g, waypoint_period_s=float("-inf")), "got -inf"),
+        (lambda g: replace(g, waypoint_period_s=0.01), "0.05 to 20 s"),
+        (lambda g: replace(g, waypoint_period_s=100.0), "0.05 to 20 s"),
+        (lambda g: replace(g, waypoint_period_s=1e6), "0.05 to 20 s"),
     ],
 )
 def test_invalid_goals_are_refused_before_anything_moves(planner, sweep, change, message):
@@ -201,3 +205,67 @@ def test_any_pose_count_when_num_waypoints_is_zero(planner, sweep):
     assert (
         make_core(arm, planner, num_waypoints=0).run(replace(sweep, tool_poses=sweep.tool_poses[:10]))[0] is Outcome.OK
     )
+
+
+def test_a_storm_of_goals_ends_every_superseded_one_promptly_and_runs_the_newest(planner, sweep):
+    """20 goals arrive while the first streams: the 19 older ones (streaming, or waiting for the motion) end
+    PREEMPTED without moving the arm further, the newest executes; no goal waits for another to finish."""
+    import threading
+
+    arm = SimulatedArm(Q_READY)  # only the goal that holds the motion touches the simulated arm and clock
+    core = make_core(arm, planner)
+    outcomes: dict[int, Outcome] = {}
+    started = threading.Event()
+
+    def run(index: int, ticket: int) -> None:
+        outcomes[index] = core.run(sweep, ticket=ticket)[0]
+
+    go = threading.Event()
+    arm.on_send = lambda count: (started.set(), go.wait(30)) if count == 1 else None  # hold the first sample
+    first = threading.Thread(target=run, args=(0, core.supersede()))
+    first.start()
+    started.wait(30)
+    threads = [threading.Thread(target=run, args=(i, core.supersede())) for i in range(1, 20)]
+    for thread in threads:
+        thread.start()
+    sent_before = len(arm.sent)
+    go.set()
+    for thread in [first, *threads]:
+        thread.join(120)
+    assert all(not t.is_alive() for t in [first, *threads])
+    assert [outcomes[i] for i in range(19)] == [Outcome.PREEMPTED] * 19 and outcomes[19] is Outcome.OK
+    # The arm went from the first goal's motion straight into the newest one's: one full sweep, not 19.
+    plan = planner.plan(sweep.tool_poses, sweep.dough_in_base, sweep.tool_in_flange, Q_READY,
+                        smoothing=core.smoothing_for(sweep))  # fmt: skip
+    assert len(arm.sent) < sent_before + 1.5 * len(plan.trajectory.t)
+    assert_continuous_and_within_limits(arm)
+
+
+def test_cancel_or_supersede_during_planning_stops_the_ik(planner, sweep):
+    arm = SimulatedArm(Q_READY)
+    core = make_core(arm, planner, num_waypoints=0)
+    many = Goal(np.repeat(sweep.tool_poses, 20, axis=0), sweep.dough_in_base, sweep.tool_in_flange, PERIOD_S)
+    asked = []
+
+    def cancel_on_second_batch() -> bool:
+        asked.append(1)
+        return len(asked) >= 2
+
+    outcome, plan = core.run(many, cancel_requested=cancel_on_second_batch)
+    assert outcome is Outcome.CANCELED and plan is None and arm.sent == [] and len(asked) == 2
+    ticket = core.supersede()
+    core.supersede()  # a newer goal arrived before this one started planning
+    assert core.run(many, ticket=ticket) == (Outcome.PREEMPTED, None)
+
+
+def test_a_motion_that_leaves_the_planned_path_is_refused(planner, sweep):
+    """Big steps at a short period: Ruckig cannot pass through the waypoints on the straight tool path within the
+    limits; the plan names the deviation instead of cutting corners."""
+    from toolgen_executor.planning import PathDeviationError
+
+    arm = SimulatedArm(Q_READY)
+    zigzag = sweep.tool_poses.copy()
+    zigzag[1::2, 1, 3] += 0.03  # 3 cm sideways every other waypoint
+    with pytest.raises(PathDeviationError, match=r"leaves the planned tool path by \d+\.\d mm"):
+        make_core(arm, planner).run(replace(sweep, tool_poses=zigzag, waypoint_period_s=0.05))
+    assert arm.sent == []
