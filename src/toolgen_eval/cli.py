@@ -12,7 +12,7 @@ from toolgen_eval.config import METHODS, SETTINGS, EvalConfig
 def _cmd_eval(args) -> int:
     from toolgen_eval.runner import evaluate
 
-    config = EvalConfig(goals_per_tool=args.goals_per_tool, reset_samples=args.samples, reset_search=args.reset_search)
+    config = EvalConfig(goals_per_tool=args.goals_per_tool, reset_samples=args.samples)
     summary = evaluate(args.methods, args.settings, args.tasks, args.out, config, args.workers, args.weights)
     print(json.dumps(summary["summary"], indent=1))
     return EXIT_OK
@@ -26,8 +26,6 @@ def register(commands, bench) -> None:
     p.add_argument("--goals-per-tool", type=int, default=config_default(EvalConfig, "goals_per_tool"))
     p.add_argument("--samples", type=int, default=config_default(EvalConfig, "reset_samples"),
                    help="ToolGen's G_reset samples per plan")  # fmt: skip
-    p.add_argument("--reset-search", choices=("correspondence", "global"),
-                   default=config_default(EvalConfig, "reset_search"), help="ToolGen's reset alignment")  # fmt: skip
     p.add_argument("--weights", help="ToolGen checkpoint (default: the shipped weights)")
     p.add_argument("--workers", type=int, default=1, help="episode processes (each uses 2 / workers threads)")
     p.add_argument("--out", required=True, help="results folder: episodes.jsonl, summary.json")

@@ -23,7 +23,6 @@ class EvalConfig:
     goals_per_tool: int = 5
     steps_per_waypoint: int = 5  # bounded tracking steps per waypoint (the simulator protocol, K = 5)
     reset_samples: int = 4  # ToolGen's G_reset samples
-    reset_search: str = "global"  # ToolGen's reset alignment (toolgen_planner.config.RESET_SEARCHES)
     seed: int = 1  # planner seed of every episode
 
     def __post_init__(self):
@@ -31,5 +30,4 @@ class EvalConfig:
         check_range("goals_per_tool", self.goals_per_tool, 1, 1000, integer=True)
         check_range("steps_per_waypoint", self.steps_per_waypoint, 1, 100, integer=True)
         check_range("reset_samples", self.reset_samples, 1, 64, integer=True)
-        check_choice("reset_search", self.reset_search, ("correspondence", "global"))
         check_range("seed", self.seed, 1, integer=True)

@@ -52,8 +52,7 @@ def _worker_run(spec: EpisodeSpec, config: EvalConfig, weights: str | None, thre
         from toolgen_planner.config import PlannerConfig
         from toolgen_planner.pipeline import ToolGenPlanner
 
-        planner_config = replace(PlannerConfig(reset_samples=config.reset_samples, reset_search=config.reset_search,
-                                                 threads=threads),
+        planner_config = replace(PlannerConfig(reset_samples=config.reset_samples, threads=threads),
                                  **({"weights": weights} if weights else {}))  # fmt: skip
         _WORKER["planner"] = ToolGenPlanner.load(planner_config)
     return run_episode(spec, _WORKER.get("planner"), config, threads)
@@ -67,13 +66,24 @@ def summarise(rows: list[dict]) -> dict:
     return {key: {"mean": round(statistics.fmean(v), 4), "episodes": len(v)} for key, v in sorted(groups.items())}
 
 
+def _weights_identity(weights: str | None) -> dict:
+    """Which ToolGen weights the episodes use: the path and a digest of the file (the shipped file may change)."""
+    import hashlib
+
+    from toolgen_planner.config import default_weights
+
+    path = Path(weights or default_weights())
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16] if path.is_file() else None
+    return {"path": str(path), "sha256": digest}
+
+
 def evaluate(methods, settings, tasks, out_dir, config: EvalConfig | None = None, workers: int = 1,
              weights: str | None = None) -> dict:  # fmt: skip
     config = config or EvalConfig()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     log = out / "episodes.jsonl"
-    recorded, settings_now = out / "config.json", {"config": vars(config), "weights": weights}
+    recorded, settings_now = out / "config.json", {"config": vars(config), "weights": _weights_identity(weights)}
     if recorded.is_file() and json.loads(recorded.read_text()) != settings_now:
         raise ValueError(f"{out} holds episodes of another configuration ({recorded}); use another --out")
     recorded.write_text(json.dumps(settings_now, indent=1) + "\n")

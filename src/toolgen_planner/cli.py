@@ -14,7 +14,7 @@ from toolgen_common.cli_support import (
     add_benchmark,
     config_default,
 )
-from toolgen_planner.config import METHODS, RESET_SEARCHES, PlannerConfig, PoseOptConfig
+from toolgen_planner.config import METHODS, PlannerConfig, PoseOptConfig
 
 
 def _cmd_plan(args) -> int:
@@ -72,8 +72,7 @@ def _cmd_align(args) -> int:
 def _planner_config(args) -> PlannerConfig:
     from dataclasses import replace
 
-    config = PlannerConfig(reset_samples=args.samples, reset_search=args.reset_search,
-                           seed=args.seed or config_default(PlannerConfig, "seed"))  # fmt: skip
+    config = PlannerConfig(reset_samples=args.samples, seed=args.seed or config_default(PlannerConfig, "seed"))
     if args.weights:
         config = replace(config, weights=args.weights)
     if args.method:
@@ -121,8 +120,6 @@ def _add_planner_options(p) -> None:
     p.add_argument("--weights", help="ToolGen checkpoint (default: the shipped data/weights/toolgen.pt)")
     p.add_argument("--samples", type=int, default=config_default(PlannerConfig, "reset_samples"),
                    help="G_reset samples drawn; the best aligned is kept")  # fmt: skip
-    p.add_argument("--reset-search", choices=RESET_SEARCHES, default=config_default(PlannerConfig, "reset_search"),
-                   help="how T_0 is found for each G_reset sample (toolgen_planner/config.py)")  # fmt: skip
     p.add_argument("--method", choices=METHODS, help="pose optimiser (default: fast)")
     p.add_argument("--seed", type=int, default=0, help="0: the configured seed")
 

@@ -64,9 +64,6 @@ def default_weights() -> str:
     return os.environ.get("TOOLGEN_WEIGHTS") or str(SHIPPED_WEIGHTS)
 
 
-RESET_SEARCHES = ("correspondence", "global")
-
-
 @dataclass(frozen=True)
 class PlannerConfig:
     """The ToolGen pipeline: D_score -> G_reset (several samples) -> reset alignment (best sample kept) ->
@@ -74,14 +71,8 @@ class PlannerConfig:
 
     weights: str = field(default_factory=default_weights)
     reset_samples: int = 4  # P^gen_0 samples drawn; the one the real tool fits best is kept
-    # How T_0 is found for each sample. "correspondence": G_reset moves the real tool's own points, so point i
-    # of a sample is point i of the tool cloud; the Kabsch fit of those pairs starts a local J_reset refinement
-    # (keeps the orientation the model meant, even for near-symmetric tools). "global": the optimiser's search
-    # from random and principal-axis starts; samples are ranked by a coarse search (rank_inits starts on
-    # rank_points points) and the best is aligned in full.
-    reset_search: str = "global"
-    rank_inits: int = 16
-    rank_points: int = 100
+    rank_inits: int = 16  # samples are ranked by a coarse alignment (ICP from this many starts + 4 principal-
+    rank_points: int = 100  # axis ones, on clouds of this many points); the best is then aligned in full
     sampling_steps: int = 0  # Heun steps of G_reset (0: the model's own)
     seed: int = 0  # requests with seed 0 use this one
     threads: int = 2  # torch threads
@@ -89,7 +80,6 @@ class PlannerConfig:
 
     def __post_init__(self):
         check_range("reset_samples", self.reset_samples, 1, 64, integer=True)
-        check_choice("reset_search", self.reset_search, RESET_SEARCHES)
         check_range("rank_inits", self.rank_inits, 1, 100000, integer=True)
         check_range("rank_points", self.rank_points, 3, 100000, integer=True)
         check_range("sampling_steps", self.sampling_steps, 0, 1000, integer=True)

@@ -4,8 +4,8 @@ Inputs (metres): the dough P^o and the goal P^g in the dough frame, and one or m
 tool frame; clouds of any size are resampled to the model's sizes. Steps and their timing keys:
   score_s           D_score rates every candidate tool; the best is used (one tool: it is scored and used)
   reset_generate_s  G_reset draws `reset_samples` clouds P^gen_0 of that tool at the reset pose
-  reset_align_s     the real tool is aligned to each (J_reset; a global search, or a local one from the Kabsch
-                    fit of the point pairs G_reset keeps: PlannerConfig.reset_search); the best fit is kept -> T_0
+  reset_align_s     the real tool is aligned coarsely to each; the sample it fits best is kept and aligned in
+                    full (J_reset) -> T_0
   path_generate_s   G_path's per-point flows of P^gen_0, a weighted SVD per step -> P^gen_1..H
   path_align_s      the real tool is aligned along P^gen_1..H (J_delta) -> T_1..T_H
 Outputs: poses of the chosen tool cloud's frame in the dough frame (`Plan`).
@@ -19,7 +19,6 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
-from toolgen_common.geometry import kabsch
 from toolgen_common.points import check_points
 from toolgen_model.checkpoint import load_model
 from toolgen_model.networks import ToolGenNet
@@ -141,21 +140,14 @@ class ToolGenPlanner:
             lap("reset_generate_s")
 
         tool = tools[chosen]
-        if config.reset_search == "correspondence":
-            pairs = kabsch(points.expand(K, -1, -1).double(), torch.from_numpy(samples_m).double()).numpy()
-            resets = [align_reset(tool, observation, samples_m[k], pose_config, starts=pairs[k]) for k in range(K)]
-            fits = [r.fit_cost for r in resets]
-            best = int(np.argmin(fits))
-            reset = resets[best]
+        if K == 1:
+            fits, best = [], 0
         else:
-            if K == 1:
-                fits, best = [], 0
-            else:
-                coarse = replace(pose_config, num_reset_inits=config.rank_inits, fast_min_inits=config.rank_inits,
-                                 fast_points=config.rank_points, fast_refine_iters=0, fast_final_iters=0)  # fmt: skip
-                fits = [align_reset(tool, observation, samples_m[k], coarse).fit_cost for k in range(K)]
-                best = int(np.argmin(fits))
-            reset = align_reset(tool, observation, samples_m[best], pose_config)
+            coarse = replace(pose_config, num_reset_inits=config.rank_inits, fast_min_inits=config.rank_inits,
+                             fast_points=config.rank_points, fast_refine_iters=0, fast_final_iters=0)  # fmt: skip
+            fits = [align_reset(tool, observation, samples_m[k], coarse).fit_cost for k in range(K)]
+            best = int(np.argmin(fits))
+        reset = align_reset(tool, observation, samples_m[best], pose_config)
         lap("reset_align_s")
 
         with torch.no_grad():

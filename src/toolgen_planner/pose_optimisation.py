@@ -74,7 +74,10 @@ class ToolCloud:
     gradients flow through the matched pairs, as through the min of a brute-force Chamfer.
     """
 
-    query_workers = 1  # scipy threads per query; -1 (all cores) spawns threads per call and was slower here
+    # scipy threads per query: 2 for large batches of queries (the batched ICP starts, the whole trajectory),
+    # 1 below `parallel_queries` (threads are spawned per call, which costs more than small queries save)
+    query_workers = 2
+    parallel_queries = 4096
 
     def __init__(self, points: torch.Tensor):
         self.points = points
@@ -82,7 +85,9 @@ class ToolCloud:
 
     def match(self, local: torch.Tensor) -> torch.Tensor:
         """Nearest tool point (tool frame) of every point of `local` (..., S, 3), given in the tool frame."""
-        _, idx = self._tree.query(local.detach().reshape(-1, 3).numpy(), k=1, workers=self.query_workers)
+        queries = local.detach().reshape(-1, 3).numpy()
+        workers = self.query_workers if len(queries) >= self.parallel_queries else 1
+        _, idx = self._tree.query(queries, k=1, workers=workers)
         return self.points[torch.from_numpy(idx)].reshape(local.shape)
 
     def one_way_cd(self, source: torch.Tensor, R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
@@ -202,21 +207,17 @@ def _icp_reset(R, t, tool: ToolCloud, generated0, iters):
     return R, t
 
 
-def _optimise_reset(tool, dough, generated0, config, gen, starts=None):
-    """Best (R, t) of J_reset; `starts` (B, 4, 4) replace the random and principal-axis starts when given."""
-    if starts is not None:
-        q, t = geo.matrix_to_quat(starts[:, :3, :3]), starts[:, :3, 3]
-    elif config.method == "paper":
-        q, t = _random_starts(config.num_reset_inits, tool, generated0, config, gen)
-    else:
-        q, t = _random_starts(max(config.num_reset_inits, config.fast_min_inits), tool, generated0, config, gen)
-        q_pca, t_pca = _principal_axis_starts(tool, generated0)
-        q, t = torch.cat([q_pca, q]), torch.cat([t_pca, t])
+def _optimise_reset(tool, dough, generated0, config, gen):
     if config.method == "paper":
+        q, t = _random_starts(config.num_reset_inits, tool, generated0, config, gen)
         q, t, cost = _adam_reset(q, t, tool, generated0, dough, config, config.paper_reset_iters, config.paper_reset_lr)
         best = int(cost.argmin())
         return geo.quat_to_matrix(q[best]), t[best]
 
+    n = max(config.num_reset_inits, config.fast_min_inits)
+    q, t = _random_starts(n, tool, generated0, config, gen)
+    q_pca, t_pca = _principal_axis_starts(tool, generated0)
+    q, t = torch.cat([q_pca, q]), torch.cat([t_pca, t])
     gen_s, dough_s = _subsample(generated0, config.fast_points, gen), _subsample(dough, config.fast_points, gen)
     R, t = _icp_reset(geo.quat_to_matrix(q), t, tool, gen_s, config.fast_icp_iters)
     keep = reset_cost(R, t, tool, gen_s, dough_s, config.lambda_collision).argsort()[: config.fast_keep]
@@ -360,11 +361,8 @@ class ResetAlignment:
     seconds: float
 
 
-def align_reset(
-    tool, observation, generated0, config: PoseOptConfig | None = None, starts=None, **overrides
-) -> ResetAlignment:
-    """The reset stage of Alg. 1 alone: T_0 of the real tool (N, 3) against one generated cloud (M, 3).
-    starts: optional (B, 4, 4) initial poses searched instead of the random and principal-axis ones."""
+def align_reset(tool, observation, generated0, config: PoseOptConfig | None = None, **overrides) -> ResetAlignment:
+    """The reset stage of Alg. 1 alone: T_0 of the real tool (N, 3) against one generated cloud (M, 3)."""
     config = replace(config or PoseOptConfig(), **overrides)
     tool, dough, generated = validate_inputs(tool, observation, np.asarray(generated0)[None], 0)
     gen = torch.Generator().manual_seed(config.seed)
@@ -372,8 +370,7 @@ def align_reset(
     tool = ToolCloud(tool)
     start = time.perf_counter()
     with torch.inference_mode(False):
-        given = None if starts is None else torch.as_tensor(np.asarray(starts), dtype=DTYPE).reshape(-1, 4, 4)
-        R0, p0 = _optimise_reset(tool, dough, generated[0], config, gen, given)
+        R0, p0 = _optimise_reset(tool, dough, generated[0], config, gen)
         with torch.no_grad():
             cost = float(reset_cost(R0[None], p0[None], tool, generated[0], dough, config.lambda_collision)[0])
             fit = float(tool.one_way_cd(generated[0][None], R0[None], p0[None])[0])

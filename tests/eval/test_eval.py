@@ -31,7 +31,7 @@ def test_eval_episode_is_recorded_and_resumed(tmp_path):
     assert again.returncode == 0 and "[eval]" not in again.stderr  # nothing left to run
     assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == 1
 
-    other = run_eval(tmp_path, "--reset-search", "correspondence")  # another configuration: refused, nothing mixed
+    other = run_eval(tmp_path, "--samples", "3")  # another configuration: refused, nothing mixed
     assert other.returncode != 0 and "another configuration" in other.stderr
     assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == 1
 
