@@ -74,10 +74,7 @@ class ToolCloud:
     gradients flow through the matched pairs, as through the min of a brute-force Chamfer.
     """
 
-    # scipy threads per query: 2 for large batches of queries (the batched ICP starts, the whole trajectory),
-    # 1 below `parallel_queries` (threads are spawned per call, which costs more than small queries save)
-    query_workers = 2
-    parallel_queries = 4096
+    query_workers = 1  # scipy threads per query; 2 made `toolgen bench plan` slower here (1.07 vs 1.00 s)
 
     def __init__(self, points: torch.Tensor):
         self.points = points
@@ -85,9 +82,7 @@ class ToolCloud:
 
     def match(self, local: torch.Tensor) -> torch.Tensor:
         """Nearest tool point (tool frame) of every point of `local` (..., S, 3), given in the tool frame."""
-        queries = local.detach().reshape(-1, 3).numpy()
-        workers = self.query_workers if len(queries) >= self.parallel_queries else 1
-        _, idx = self._tree.query(queries, k=1, workers=workers)
+        _, idx = self._tree.query(local.detach().reshape(-1, 3).numpy(), k=1, workers=self.query_workers)
         return self.points[torch.from_numpy(idx)].reshape(local.shape)
 
     def one_way_cd(self, source: torch.Tensor, R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
