@@ -117,13 +117,17 @@ def call_all_at_once(requests: list, clients: int = 1, timeout_s: float = 600.0,
     i % clients; clients == len(requests): one-shot clients), and collect the responses (None: none came
     within timeout_s)."""
     import rclpy
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from toolgen_interfaces.srv import PlanToolTrajectory
 
     context = rclpy.Context()
     rclpy.init(context=context)
     nodes = [rclpy.create_node(f"plan_client_{i}", context=context) for i in range(clients)]
     try:
-        handles = [node.create_client(PlanToolTrajectory, PLAN_SERVICE) for node in nodes]
+        # Responses queue as deep as the requests in flight (the default keeps 10 and drops the rest).
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(10, len(requests)),
+                         reliability=ReliabilityPolicy.RELIABLE)  # fmt: skip
+        handles = [node.create_client(PlanToolTrajectory, PLAN_SERVICE, qos_profile=qos) for node in nodes]
         for handle in handles:
             if not handle.wait_for_service(timeout_sec=wait_for_server_s):
                 raise ServiceUnavailableError(f"no server on {PLAN_SERVICE} after {wait_for_server_s:.0f} s")
