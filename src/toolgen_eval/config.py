@@ -22,7 +22,7 @@ class EvalConfig:
     profile: str = "cpu"  # simulator profile (toolgen_sim_bridge.config)
     goals_per_tool: int = 5
     steps_per_waypoint: int = 5  # bounded tracking steps per waypoint (the simulator protocol, K = 5)
-    reset_samples: int = 4  # ToolGen's G_reset samples
+    reset_samples: int = 3  # ToolGen's G_reset samples
     seed: int = 1  # planner seed of every episode
 
     def __post_init__(self):

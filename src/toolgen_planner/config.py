@@ -70,7 +70,7 @@ class PlannerConfig:
     G_path + SVD -> delta alignment."""
 
     weights: str = field(default_factory=default_weights)
-    reset_samples: int = 4  # P^gen_0 samples drawn; the one the real tool fits best is kept
+    reset_samples: int = 3  # P^gen_0 samples drawn; the one the real tool fits best is kept (4 gave the same eval)
     rank_inits: int = 16  # samples are ranked by a coarse alignment (ICP from this many starts + 4 principal-
     rank_points: int = 100  # axis ones, on clouds of this many points); the best is then aligned in full
     sampling_steps: int = 0  # Heun steps of G_reset (0: the model's own)
