@@ -101,8 +101,8 @@ def matrix_to_euler(R: torch.Tensor) -> torch.Tensor:
 
 
 def orthonormalise(R: torch.Tensor) -> torch.Tensor:
-    """Nearest rotation (..., 3, 3) to a nearly orthonormal R (SVD, det-corrected); use it in float64 to make
-    float32 results rigid to float64 precision."""
+    """Nearest rotation (..., 3, 3) to R in the Frobenius norm (SVD, det-corrected). Kabsch uses it; on a nearly
+    orthonormal float32 R cast to float64 it makes the result rigid to float64 precision."""
     U, _, Vh = torch.linalg.svd(R)
     d = torch.det(U @ Vh)
     D = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], dim=-1))
@@ -164,10 +164,7 @@ def kabsch(source: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | N
     w = (weights / weights.sum(-1, keepdim=True).clamp_min(_EPS))[..., None]
     mu_s, mu_t = (w * source).sum(-2), (w * target).sum(-2)
     H = ((source - mu_s[..., None, :]) * w).transpose(-1, -2) @ (target - mu_t[..., None, :])
-    U, _, Vh = torch.linalg.svd(H)
-    d = torch.det(Vh.transpose(-1, -2) @ U.transpose(-1, -2))
-    D = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], dim=-1))
-    R = Vh.transpose(-1, -2) @ D @ U.transpose(-1, -2)
+    R = orthonormalise(H.transpose(-1, -2))  # the rotation nearest to H^T maximises tr(R H)
     return make_pose(R, mu_t - (R @ mu_s[..., None]).squeeze(-1))
 
 

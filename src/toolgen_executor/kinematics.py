@@ -63,7 +63,8 @@ class PlanningStopped(Exception):
     """Planning was interrupted by its `should_stop` (the goal was cancelled or superseded)."""
 
 
-def _check_stop(should_stop) -> None:
+def check_stop(should_stop) -> None:
+    """Raise PlanningStopped when `should_stop` (None or a callable) says so."""
     if should_stop is not None and should_stop():
         raise PlanningStopped("planning interrupted")
 
@@ -146,7 +147,7 @@ class PandaKinematics:
         seeds = np.clip(q_seed + rng.normal(scale=config.seed_std_rad, size=(config.num_seeds - 1, 7)), Q_MIN, Q_MAX)
         parts = []
         for first in range(0, len(targets), IK_CHUNK):
-            _check_stop(should_stop)
+            check_stop(should_stop)
             parts.append(self._solve(targets[first : first + IK_CHUNK], np.vstack([q_seed, seeds]), config))
         solutions, converged = (np.concatenate([p[k] for p in parts]) for k in (0, 1))
         chosen = np.empty((len(targets), 7))
@@ -155,7 +156,7 @@ class PandaKinematics:
             in_limits = ((solutions[i] >= Q_MIN - 1e-9) & (solutions[i] <= Q_MAX + 1e-9)).all(axis=1)
             ok = converged[i] & in_limits
             if not ok.any():  # retry from the previous solution (and perturbations of it)
-                _check_stop(should_stop)
+                check_stop(should_stop)
                 local, local_ok = self._solve(
                     targets[i : i + 1], np.vstack([previous, seeds - q_seed + previous]), config
                 )

@@ -13,7 +13,7 @@ import numpy as np
 
 from toolgen_common.poses import PoseError, check_rigid_poses
 from toolgen_executor.config import ExecutorConfig, SmoothingConfig
-from toolgen_executor.kinematics import PandaKinematics, PlanningStopped
+from toolgen_executor.kinematics import PandaKinematics, check_stop
 from toolgen_executor.safety import LimitReport, LimitViolationError, check_samples
 from toolgen_executor.smoothing import JointTrajectory, smooth_waypoints
 
@@ -125,8 +125,7 @@ class TrajectoryPlanner:
         targets = tool_to_flange_targets(tool_poses, dough_in_base, tool_in_flange)
         q_waypoints = self.kinematics.solve_ik_strict(targets, q_current, self.config.ik, should_stop)
         timings["ik_s"] = time.perf_counter() - start
-        if should_stop is not None and should_stop():
-            raise PlanningStopped("planning interrupted before smoothing")
+        check_stop(should_stop)
 
         start = time.perf_counter()
         trajectory = smooth_waypoints(q_waypoints, q_current, smoothing, dq_current, ddq_current)

@@ -29,13 +29,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from toolgen_executor.config import ExecutorConfig, SmoothingConfig
-from toolgen_executor.planning import (
-    ExecutionPlan,
-    InvalidTrajectoryError,
-    PlanningStopped,
-    TrajectoryPlanner,
-    goal_smoothing,
-)
+from toolgen_executor.kinematics import PlanningStopped
+from toolgen_executor.planning import ExecutionPlan, InvalidTrajectoryError, TrajectoryPlanner, goal_smoothing
 from toolgen_executor.safety import TrackingError, fresh_samples
 from toolgen_executor.smoothing import JointTrajectory, stop_trajectory
 
@@ -146,8 +141,8 @@ class StreamingCore:
                     should_stop=lambda: self._superseded(ticket) or cancel_requested(),
                 )  # fmt: skip
             except PlanningStopped:
-                self._handover = handover  # untouched: the next goal takes it over
                 if self._superseded(ticket):
+                    self._handover = handover  # still moving: the newer goal takes it over
                     return Outcome.PREEMPTED, None
                 if handover is not None:
                     self._stop_from(handover, smoothing)

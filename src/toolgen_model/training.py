@@ -164,10 +164,10 @@ def train(
         f"{steps_per_epoch} steps per epoch, {train_config.epochs} epochs")  # fmt: skip
     started = time.perf_counter()
     net.train()
-    epoch = start_epoch
     if train_config.time_limit_min > 0 and elapsed_before > 60 * train_config.time_limit_min:
         log(f"[train] {last_path} already used its time limit of {train_config.time_limit_min} min; nothing to do")
         start_epoch = train_config.epochs
+    epoch = start_epoch
     for epoch in range(start_epoch, train_config.epochs):
         sums: dict[str, float] = {}
         order = torch.randperm(n, generator=g)
