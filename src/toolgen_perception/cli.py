@@ -1,4 +1,5 @@
-"""Perception's subcommands: `toolgen perceive`, `toolgen clouds publish|record`, `toolgen bench perception`."""
+"""Perception's subcommands: `toolgen perceive`, `toolgen clouds publish|record`, `toolgen bench perception`
+and `toolgen bench perception-node`."""
 
 from __future__ import annotations
 
@@ -36,6 +37,12 @@ def _bench_perception(args) -> dict:
     return run_benchmark(repeats=max(args.repeats, 3))
 
 
+def _bench_perception_node(args) -> dict:
+    from toolgen_perception.bench_node import run_benchmark
+
+    return run_benchmark(phase_s=args.phase_s)
+
+
 def register(commands, bench) -> None:
     p = commands.add_parser("perceive", help="fuse camera cloud files into dough and tool clouds (no ROS)")
     p.add_argument("--clouds", nargs="+", help="one cloud file per camera, in its camera frame, in rig order")
@@ -55,3 +62,8 @@ def register(commands, bench) -> None:
 
     p = add_benchmark(bench, "perception", "the fusion pipeline on a synthetic three-camera scene", _bench_perception)
     p.add_argument("--repeats", type=int, default=3, help="timed runs (at least 3)")
+    p = add_benchmark(
+        bench, "perception-node", "the perception node under 30 Hz camera streams and a 5M-point cloud (DDS)",
+        _bench_perception_node,
+    )  # fmt: skip
+    p.add_argument("--phase-s", type=float, default=10.0, help="seconds per phase (three phases)")

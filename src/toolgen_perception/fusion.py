@@ -1,9 +1,15 @@
 """Multi-camera fusion into the dough and tool clouds ToolGen needs (the paper's real-world pipeline).
 
-per-camera clouds (camera frames) -> base frame through the rig extrinsics -> crop to the workspace ->
-ICP refinement of every camera against the reference camera (point-to-plane, coarse to fine) -> table
-plane removal (RANSAC) -> dough / tool segmentation (clustering) -> hollow fill of the dough ->
-2 mm voxel grid -> optional fixed-size sample.
+per-camera clouds (camera frames) -> thinned to at most `max_camera_points` -> base frame through the rig
+extrinsics -> crop to the workspace -> outlier removal (sparse neighbourhoods) -> 2 mm voxels -> ICP refinement of every
+camera against the cameras before it (GICP or point-to-plane, coarse to fine; a camera that does not
+overlap them is excluded) -> table plane removal (RANSAC) -> dough / tool segmentation (clustering) ->
+hollow fill of the dough -> 2 mm voxel grid -> optional fixed-size sample.
+
+A camera whose cloud is unusable (nothing in the workspace, only noise, no overlap with the others) is
+excluded and named in `PerceptionResult.excluded`; the fusion fails only when no camera is left.
+Time is bounded whatever the input size: every stage after the thinning sees at most
+`max_camera_points` per camera, and from ICP on only the workspace's 2 mm voxels.
 
 All clouds are (N, 3) float arrays [m]; outputs are in the rig's base frame.
 """
@@ -40,6 +46,8 @@ class PerceptionResult:
     corrections: list[np.ndarray]
     table_plane: np.ndarray
     cameras_used: list[str]
+    excluded: dict[str, str] = field(default_factory=dict)  # camera name -> why its cloud was not fused
+    icp_fitness: dict[str, float] = field(default_factory=dict)  # per used camera after camera 0
     timings: dict[str, float] = field(default_factory=dict)
 
 
@@ -60,10 +68,10 @@ def crop(points: np.ndarray, lo: np.ndarray, hi: np.ndarray, exclude=()) -> np.n
 
 
 def _registration_cloud(points: np.ndarray, config: FusionConfig, voxel: float) -> o3d.geometry.PointCloud:
-    """The cloud ICP sees: objects at `voxel`, the table plane much sparser. The table fixes height and
-    tilt but says nothing about sliding along it; thinned out, it no longer outweighs the objects that
-    do fix x, y and yaw."""
-    cloud = _pcd(points).voxel_down_sample(voxel)
+    """The cloud ICP sees, from points already on the `voxel` grid: objects at `voxel`, the table plane much
+    sparser. The table fixes height and tilt but says nothing about sliding along it; thinned out, it no
+    longer outweighs the objects that do fix x, y and yaw."""
+    cloud = _pcd(points)
     _, inliers = cloud.segment_plane(config.plane_distance_m * 2, 3, 100)
     table = cloud.select_by_index(inliers).voxel_down_sample(config.icp_table_voxel_m)
     merged = cloud.select_by_index(inliers, invert=True) + table
@@ -71,32 +79,69 @@ def _registration_cloud(points: np.ndarray, config: FusionConfig, voxel: float) 
     return merged
 
 
-def refine_alignment(clouds: list[np.ndarray], config: FusionConfig) -> list[np.ndarray]:
+def refine_alignment(clouds: list[np.ndarray], config: FusionConfig) -> tuple[list[np.ndarray | None], list[float]]:
     """ICP correction of each camera (base frame clouds) against the cameras aligned before it (camera 0
-    is the reference): point-to-plane, coarse to fine. Returns per camera the 4x4 correction."""
+    is the reference), coarse to fine. Returns per camera the 4x4 correction (None for a camera whose
+    fitness is below `min_icp_fitness`: it is left out of the later cameras' target) and that fitness
+    (1.0 for the reference): the share of its points, table included, at the finest ICP resolution, that
+    lie within the final correspondence distance of the others' once aligned."""
     o3d.utility.random.seed(config.seed)
-    corrections = [np.eye(4)]
+    # Each camera on each ICP grid once; a target is the union of the aligned cameras' grids.
+    grids = {voxel: [voxelise(c, voxel) for c in clouds] for voxel in config.icp_voxels_m}
+    corrections, fitness = [np.eye(4)], [1.0]
     for k in range(1, len(clouds)):
-        aligned = np.concatenate([_transform(clouds[i], corrections[i]) for i in range(k)])
         T = np.eye(4)
         for voxel in config.icp_voxels_m:
-            target = _registration_cloud(aligned, config, voxel)
-            source = _registration_cloud(clouds[k], config, voxel)
+            aligned = [_transform(grids[voxel][i], corrections[i]) for i in range(k) if corrections[i] is not None]
+            target = _registration_cloud(np.concatenate(aligned), config, voxel)
+            source = _registration_cloud(grids[voxel][k], config, voxel)
+            distance = voxel * config.icp_max_distance_factor
+            criteria = o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=config.icp_iterations)
             if config.icp_method == "generalized":
+                estimation = o3d.pipelines.registration.TransformationEstimationForGeneralizedICP()
                 result = o3d.pipelines.registration.registration_generalized_icp(
-                    source, target, voxel * config.icp_max_distance_factor, T,
-                    o3d.pipelines.registration.TransformationEstimationForGeneralizedICP(),
-                    o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=config.icp_iterations),
-                )  # fmt: skip
+                    source, target, distance, T, estimation, criteria
+                )
             else:  # "point_to_plane"
-                result = o3d.pipelines.registration.registration_icp(
-                    source, target, voxel * config.icp_max_distance_factor, T,
-                    o3d.pipelines.registration.TransformationEstimationPointToPlane(),
-                    o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=config.icp_iterations),
-                )  # fmt: skip
+                estimation = o3d.pipelines.registration.TransformationEstimationPointToPlane()
+                result = o3d.pipelines.registration.registration_icp(source, target, distance, T, estimation, criteria)
             T = result.transformation
-        corrections.append(np.asarray(T))
-    return corrections
+        score = o3d.pipelines.registration.evaluate_registration(  # at the finest grid, the last one used
+            _pcd(grids[voxel][k]), _pcd(np.concatenate(aligned)), distance, T
+        ).fitness
+        fitness.append(float(score))
+        corrections.append(np.asarray(T) if score >= config.min_icp_fitness else None)
+    return corrections, fitness
+
+
+def remove_outliers(points: np.ndarray, config: FusionConfig) -> np.ndarray:
+    """Drop points in sparse neighbourhoods (flying pixels, speckle, stray returns) of one camera's cloud.
+    A point's neighbourhood is the 3 x 3 x 3 block of cells around its own, cells of `outlier_cell_spacings`
+    times the cloud's point spacing (10th percentile of nearest-neighbour distances: the densest surfaces;
+    at least `voxel_m`, and coarse enough for at most 2^24 cells); it is kept when the block holds at least
+    `outlier_density_ratio` times the 90th percentile of the counts (and at least `outlier_min_points`).
+    Both scales follow the camera's own resolution, and hold while noise is most of the cloud."""
+    if config.outlier_density_ratio == 0 or len(points) < 2:
+        return points
+    from scipy.spatial import cKDTree
+
+    probe = points[np.random.default_rng(config.seed).choice(len(points), min(len(points), 2000), replace=False)]
+    tree = cKDTree(points, balanced_tree=False, compact_nodes=False)  # faster to build, as fast to query here
+    spacing = float(np.percentile(tree.query(probe, k=2)[0][:, 1], 10))
+    extent = np.ptp(points, axis=0) + 1e-9
+    cell = max(config.voxel_m, config.outlier_cell_spacings * spacing, (np.prod(extent) / 2**24) ** (1 / 3))
+    index = np.floor((points - points.min(axis=0)) / cell).astype(np.int64) + 1
+    shape = index.max(axis=0) + 2
+    strides = np.array([shape[1] * shape[2], shape[2], 1])
+    cells, inverse, counts = np.unique(index @ strides, return_inverse=True, return_counts=True)
+    grid = np.zeros(int(np.prod(shape)), dtype=np.int32)  # at most ~2^24 cells (64 MB)
+    grid[cells] = counts
+    block = np.zeros(len(cells), dtype=np.int64)
+    for offset in np.stack(np.meshgrid(*[(-1, 0, 1)] * 3, indexing="ij"), -1).reshape(-1, 3) @ strides:
+        block += grid[cells + offset]
+    neighbours = block[inverse.reshape(-1)]
+    threshold = max(config.outlier_min_points, config.outlier_density_ratio * float(np.percentile(neighbours, 90)))
+    return points[neighbours >= threshold]
 
 
 def fill_cross_sections(points: np.ndarray, voxel: float, axis: str = "z", floor: float | None = None) -> np.ndarray:
@@ -189,24 +234,41 @@ class PerceptionPipeline:
             raise PerceptionError(f"got {len(clouds)} clouds for a rig of {len(rig.cameras)} cameras")
         timings = {}
         start = time.perf_counter()
-        used, in_base = [], []
+        names, in_base, excluded = [], [], {}
         for camera, cloud in zip(rig.cameras, clouds, strict=True):
             if cloud is None:
                 continue
-            points = crop(
-                _transform(check_points(cloud, camera.name), camera.extrinsics), rig.workspace_min, rig.workspace_max
-            )
+            cloud = check_points(cloud, camera.name)
+            if len(cloud) > cfg.max_camera_points:
+                cloud = cloud[:: -(-len(cloud) // cfg.max_camera_points)]
+            points = crop(_transform(cloud, camera.extrinsics), rig.workspace_min, rig.workspace_max)
             if len(points) == 0:
-                raise PerceptionError(f"{camera.name}: no points inside the workspace box; check its extrinsics")
-            used.append(camera.name)
+                excluded[camera.name] = "no points inside the workspace box; check its extrinsics and frame"
+                continue
+            points = remove_outliers(points, cfg)
+            if len(points) < cfg.min_camera_points:
+                excluded[camera.name] = (
+                    f"only {len(points)} points in the workspace after outlier removal "
+                    f"(minimum {cfg.min_camera_points})"
+                )
+                continue
+            names.append(camera.name)
             in_base.append(points)
         if not in_base:
-            raise PerceptionError("no camera delivered a cloud")
-        timings["transform_crop_s"] = time.perf_counter() - start
+            reasons = "; ".join(f"{name}: {why}" for name, why in excluded.items())
+            raise PerceptionError(f"no camera delivered a usable cloud{': ' + reasons if reasons else ''}")
+        timings["reduce_s"] = time.perf_counter() - start
 
         start = time.perf_counter()
-        corrections = refine_alignment(in_base, cfg)
-        fused = np.concatenate([_transform(p, T) for p, T in zip(in_base, corrections, strict=True)])
+        corrections, fitness = refine_alignment(in_base, cfg)
+        for name, T, score in zip(names, corrections, fitness, strict=True):
+            if T is None:
+                excluded[name] = (
+                    f"ICP fitness {score:.2f} < {cfg.min_icp_fitness:g}: its cloud does not overlap the others"
+                )
+        kept = [k for k, T in enumerate(corrections) if T is not None]
+        used = [names[k] for k in kept]
+        fused = np.concatenate([_transform(in_base[k], corrections[k]) for k in kept])
         fused = voxelise(fused, cfg.voxel_m)
         # Exclusion boxes apply to the aligned cloud (before ICP, cameras may be off by a centimetre).
         fused = crop(fused, rig.workspace_min, rig.workspace_max, exclude=(*rig.exclude_boxes, *exclude_boxes))
@@ -244,7 +306,8 @@ class PerceptionPipeline:
         timings["total_s"] = sum(timings.values())
         return PerceptionResult(
             dough=dough, tool=tool, dough_sample=sample, dough_centroid=centroid, dough_frame=dough_frame,
-            corrections=corrections, table_plane=plane, cameras_used=used, timings=timings,
+            corrections=[corrections[k] for k in kept], table_plane=plane, cameras_used=used, excluded=excluded,
+            icp_fitness={names[k]: fitness[k] for k in kept[1:]}, timings=timings,
         )  # fmt: skip
 
     def _pick_clusters(self, objects: np.ndarray, labels: np.ndarray):

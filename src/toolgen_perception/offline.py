@@ -26,6 +26,8 @@ def correction_summary(T: np.ndarray) -> dict:
 def summary(result: PerceptionResult, cameras: list[str]) -> dict:
     return {
         "cameras_used": result.cameras_used,
+        "cameras_excluded": result.excluded,
+        "icp_fitness": result.icp_fitness,
         "dough_points": len(result.dough),
         "tool_points": len(result.tool),
         "dough_volume_cm3": len(result.dough) * 0.002**3 * 1e6,

@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from toolgen_common.points import EmptyCloudError, NonFiniteCloudError
@@ -9,6 +10,7 @@ from toolgen_perception.fusion import (
     PerceptionPipeline,
     fill_cross_sections,
     fill_enclosed,
+    remove_outliers,
 )
 from toolgen_perception.rig import RigError, load_rig
 from toolgen_perception.synthetic import DOUGH_CENTRE, dough_volume, make_scene
@@ -80,8 +82,8 @@ def test_bad_inputs_give_clear_errors(tmp_path):
     with pytest.raises(PerceptionError, match="2 clouds for a rig of 3"):
         pipeline.run(list(scene.clouds[:2]))
     far = scene.clouds[0] + 5.0  # a cloud in the wrong frame lands outside the workspace
-    with pytest.raises(PerceptionError, match="cam0: no points inside the workspace"):
-        pipeline.run([far, scene.clouds[1], scene.clouds[2]])
+    with pytest.raises(PerceptionError, match="no camera delivered a usable cloud: cam0: no points inside"):
+        pipeline.run([far, None, None])
     with pytest.raises(FileNotFoundError, match="rig calibration file .* does not exist"):
         load_rig(tmp_path / "missing.yaml")
     (tmp_path / "bad.yaml").write_text("cameras:\n  - {name: c, translation: [0, 0], quaternion: [0, 0, 0, 1]}\n")
@@ -122,3 +124,66 @@ def test_exclusion_boxes_drop_the_gripper_or_a_fixture(tmp_path):
     loaded = load_rig(tmp_path / "rig.yaml")
     np.testing.assert_allclose(loaded.exclude_boxes[0][0], pin[0])
     assert len(PerceptionPipeline(loaded).run(list(scene.clouds)).tool) == 0
+
+
+def _in_camera_frame(points_base, camera):
+    T = camera.extrinsics
+    return ((points_base - T[:3, 3]) @ T[:3, :3]).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def small_scene():
+    return make_scene(seed=6, width=320, height=288, focal=252.0)
+
+
+def test_a_camera_off_the_workspace_or_off_the_others_is_excluded_not_fatal(small_scene):
+    scene, pipeline = small_scene, PerceptionPipeline(small_scene.rig)
+    far = scene.clouds[1] + 10.0  # all its points 10 m away
+    result = pipeline.run([scene.clouds[0], far, scene.clouds[2]])
+    assert result.cameras_used == ["cam0", "cam2"]
+    assert "no points inside the workspace" in result.excluded["cam1"]
+    assert len(result.corrections) == 2 and set(result.icp_fitness) == {"cam2"}
+    # a cloud inside the workspace that matches nothing the others see (a camera looking at clutter)
+    rng = np.random.default_rng(0)
+    clutter = rng.uniform(scene.rig.workspace_min, scene.rig.workspace_max, size=(100_000, 3))
+    result = pipeline.run([scene.clouds[0], scene.clouds[1], _in_camera_frame(clutter, scene.rig.cameras[2])])
+    assert result.cameras_used == ["cam0", "cam1"]
+    assert "ICP fitness" in result.excluded["cam2"] and "does not overlap" in result.excluded["cam2"]
+    assert np.linalg.norm(result.dough_centroid - scene.dough_centroid) < 0.006  # two views of the dough
+
+
+def test_noise_inside_the_workspace_is_removed_before_segmentation(small_scene):
+    scene, pipeline = small_scene, PerceptionPipeline(small_scene.rig)
+    clean = pipeline.run(list(scene.clouds))
+    rng = np.random.default_rng(1)
+    noise = rng.uniform(scene.rig.workspace_min, scene.rig.workspace_max, size=(50_000, 3))
+    noisy_cloud = np.concatenate([scene.clouds[1], _in_camera_frame(noise, scene.rig.cameras[1])])
+    noisy = pipeline.run([scene.clouds[0], noisy_cloud, scene.clouds[2]])
+    assert noisy.cameras_used == ["cam0", "cam1", "cam2"]
+    assert abs(len(noisy.tool) / len(clean.tool) - 1) < 0.1, (len(clean.tool), len(noisy.tool))
+    assert abs(len(noisy.dough) / len(clean.dough) - 1) < 0.15, (len(clean.dough), len(noisy.dough))
+    stray = cKDTree(clean.tool).query(noisy.tool)[0] > 0.004  # tool points where the clean scene has none
+    assert stray.mean() < 0.05, stray.mean()
+
+
+def test_outlier_removal_keeps_surfaces_at_any_resolution_and_drops_isolated_points():
+    rng = np.random.default_rng(2)
+    for spacing in (0.001, 0.003, 0.006):  # a 20 cm plate sampled like near, mid and far cameras
+        u = np.arange(0.0, 0.2, spacing)
+        plate = np.stack([*np.meshgrid(u, u, indexing="ij"), np.zeros((len(u), len(u)))], -1).reshape(-1, 3)
+        plate += rng.normal(scale=spacing / 10, size=plate.shape)
+        stray = rng.uniform([0, 0, 0.03], [0.2, 0.2, 0.2], size=(200, 3))  # far from each other and the plate
+        kept = remove_outliers(np.concatenate([plate, stray]), FusionConfig())
+        assert len(kept) >= 0.99 * len(plate)
+        assert (kept[:, 2] > 0.02).sum() < 10, spacing
+
+
+def test_an_oversized_cloud_is_thinned_to_the_configured_size(small_scene):
+    scene = small_scene
+    size = len(scene.clouds[2])
+    pipeline = PerceptionPipeline(scene.rig, FusionConfig(max_camera_points=max(size, 1000)))
+    fourfold = np.repeat(scene.clouds[2], 4, axis=0)  # every point four times: thinning keeps each once
+    thinned = pipeline.run([None, None, fourfold])
+    original = pipeline.run([None, None, scene.clouds[2]])
+    assert abs(len(thinned.dough) / len(original.dough) - 1) < 0.01
+    np.testing.assert_allclose(thinned.dough_centroid, original.dough_centroid, atol=1e-4)

@@ -94,16 +94,40 @@ def test_fuses_three_cameras_into_dough_cloud_and_frame(setup):
     np.testing.assert_allclose([p.x, p.y], scene.dough_centroid[:2], atol=0.003)
 
 
+def test_fuses_all_cameras_while_they_stream_at_30_hz_and_status_keeps_flowing(setup):
+    scene, cameras, _ = setup
+    time.sleep(1.6)  # let the previous clouds go stale
+    messages = [numpy_to_cloud(c, f"cam{k}") for k, c in enumerate(scene.clouds)]
+    cameras.status.clear()
+    received = []
+    cameras.node.create_subscription(
+        DiagnosticStatus, "perception_status", lambda _: received.append(time.monotonic()), 50
+    )
+    start = time.monotonic()
+    for _ in range(120):  # 4 s at 30 Hz, the three cameras a third of a period apart
+        for cam in range(3):
+            messages[cam].header.stamp = cameras.node.get_clock().now().to_msg()
+            cameras.pubs[cam].publish(messages[cam])
+            time.sleep(1 / 90)
+    time.sleep(1.0)
+    fusions = [s for s in cameras.status if s.values]
+    used = [dict((kv.key, kv.value) for kv in s.values)["cameras_used"] for s in fusions]
+    assert len(fusions) >= 2 and all(u == "cam0,cam1,cam2" for u in used), [s.message for s in fusions]
+    gaps = np.diff([start, *[t for t in received if t > start]])
+    assert gaps.max() < 1.0, gaps.max()
+
+
 def test_silent_camera_wrong_frame_and_nan_are_reported_and_the_node_keeps_running(setup):
     scene, cameras, node = setup
     time.sleep(1.6)  # let the previous clouds go stale
     cameras.status.clear()
     cameras.publish(cameras=(0, 2))
-    cameras.wait(lambda: any(s.level == DiagnosticStatus.WARN and "cam1 silent" in s.message for s in cameras.status))
+    cameras.wait(lambda: any(s.level == DiagnosticStatus.WARN and "cam1: silent" in s.message for s in cameras.status))
 
     cameras.status.clear()
     cameras.publish(frames={1: "camera_link"})
-    cameras.wait(lambda: any("cam1 cloud in frame 'camera_link', expected 'cam1'" in s.message for s in cameras.status))
+    expected = "cam1: cloud in frame 'camera_link', expected 'cam1'"
+    cameras.wait(lambda: any(expected in s.message for s in cameras.status))
 
     cameras.status.clear()
     nan_cloud = numpy_to_cloud(scene.clouds[2], "cam2", stamp=cameras.node.get_clock().now().to_msg())
