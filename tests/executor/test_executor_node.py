@@ -288,3 +288,42 @@ def test_tracking_abort_brings_the_arm_to_rest(tmp_path):
         finally:
             node.stop()
             robot.stop()
+
+
+def test_a_storm_of_20_goals_delivers_every_result_and_runs_only_the_newest(graph):
+    """The probe of the hardening issue over DDS: 20 goals sent back to back from one client."""
+    client, _ = graph
+    start = time.monotonic()
+    single, _ = client.send(make_goal())
+    assert client.result(single).error_code == R.OK
+    one_goal_s = time.monotonic() - start
+
+    start = time.monotonic()
+    handles = [client.send(make_goal())[0] for _ in range(20)]
+    results = [client.result(h, timeout=120) for h in handles]
+    storm_s = time.monotonic() - start
+    codes = [r.error_code for r in results]
+    print(f"storm: one goal {one_goal_s:.1f} s, 20 goals {storm_s:.1f} s, codes {codes}")
+    assert codes[:19] == [R.PREEMPTED] * 19 and codes[19] == R.OK, [r.message for r in results]
+    assert storm_s < one_goal_s + 10.0  # each preemption is prompt; not 20 goals' time
+
+
+def test_a_goal_after_the_robot_stopped_publishing_gets_no_robot_state_and_nothing_moves(tmp_path):
+    with lease_free_domain() as domain:
+        env = {"ROS_DOMAIN_ID": str(domain.domain_id)}
+        robot = NodeProcess(str(ECHO_ROBOT), *map(str, Q_READY), log_path=tmp_path / "robot.log", env=env)
+        node = NodeProcess("toolgen_executor.node", log_path=tmp_path / "executor.log", env=env)  # 2 s timeout
+        try:
+            robot.wait_for_output("echo robot ready")
+            node.wait_for_output("serving")
+            time.sleep(3.0)  # the executor hears the robot
+            robot.stop()  # the robot dies
+            time.sleep(3.0)
+            commands = []
+            result = run_goal_in_domain(domain.domain_id, make_goal(), [("joint_command", JointState, commands.append)])
+            print(f"dead robot: {result.error_code} {result.message!r}, {len(commands)} commands")
+            assert result.error_code == R.NO_ROBOT_STATE and "s old" in result.message, result.message
+            assert commands == []
+        finally:
+            node.stop()
+            robot.stop()
