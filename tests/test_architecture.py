@@ -44,6 +44,7 @@ ROS_ADAPTERS = {
     "toolgen_perception.bags",
     "toolgen_planner.client",
     "toolgen_planner.bench_service",  # starts a planner node process and calls it
+    "toolgen_perception.bench_streams",  # starts a perception node process and streams clouds to it
 }
 
 

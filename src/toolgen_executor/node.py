@@ -243,6 +243,12 @@ class ExecutorNode(Node):
             result.error_code, result.message = code, str(exc)
         return result
 
+    def destroy_node(self):
+        # rclpy's destroy_node leaves waitables such as the action server to the garbage collector, which may
+        # run after the rcl node is gone (a full test run once saw SIGSEGV at shutdown): destroy it first.
+        self._server.destroy()
+        return super().destroy_node()
+
 
 def main(args=None) -> None:
     run_node(ExecutorNode, args, executor=SingleThreadedExecutor)

@@ -38,7 +38,7 @@ def _bench_perception(args) -> dict:
 
 
 def _bench_perception_node(args) -> dict:
-    from toolgen_perception.bench_node import run_benchmark
+    from toolgen_perception.bench_streams import run_benchmark
 
     return run_benchmark(phase_s=args.phase_s)
 
