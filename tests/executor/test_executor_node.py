@@ -143,8 +143,9 @@ def graph(tmp_path_factory):
     client = Client()
     yield client, executor
     client.close()
-    assert executor.stop() == 0, executor.output()
-    robot.stop()
+    code = executor.stop()
+    robot.stop()  # first: a failed assertion must not leave the robot publishing
+    assert code == 0, executor.output()
 
 
 def test_executes_with_feedback_per_waypoint(graph):
