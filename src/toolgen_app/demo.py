@@ -55,7 +55,7 @@ def align_known_problem(out: Path) -> dict:
 
 def plan_tool_sweep(out: Path) -> dict:
     """Offline executor run on a reachable tool sweep near the ready pose; writes executor.png."""
-    from toolgen_executor.limits import Q_READY
+    from toolgen_common.panda import Q_READY
     from toolgen_executor.offline import demo_tool_path, plot_plan, summary
     from toolgen_executor.planning import TrajectoryPlanner
 

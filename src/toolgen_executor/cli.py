@@ -12,8 +12,8 @@ _SMOOTHING = SmoothingConfig()
 
 
 def _cmd_execute(args) -> int:
+    from toolgen_common.panda import Q_READY
     from toolgen_common.poses import load_tool_poses
-    from toolgen_executor.limits import Q_READY
     from toolgen_executor.offline import plot_plan, pose_from_args, summary
     from toolgen_executor.planning import TrajectoryPlanner, goal_smoothing
 

@@ -10,8 +10,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from toolgen_common import HORIZON, WAYPOINT_PERIOD_S
+from toolgen_common.panda import DDDQ_MAX, DDQ_MAX, DQ_MAX
 from toolgen_common.validation import ConfigError, check_choice, check_range
-from toolgen_executor.limits import DDDQ_MAX, DDQ_MAX, DQ_MAX
 
 # joint_state: JointState commands at the control rate (what a position-controlled arm and the sim bridge take);
 # joint_trajectory: one JointTrajectory for a JointTrajectoryController;

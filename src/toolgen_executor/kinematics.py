@@ -1,10 +1,5 @@
-"""Franka Emika Panda (FER) kinematics: the chain, limits, FK, Jacobians and batched, seeded IK.
-
-The chain is built from Franka's published modified Denavit-Hartenberg parameters (which reproduce the
-official URDF), written as a URDF and loaded with pytorch-kinematics. Frames: `panda_link0` is the robot
-base; `panda_link8` the flange; `panda_hand_tcp` the tool centre point of the Franka Hand (flange rotated
--45 deg about z and offset 0.1034 m along z). Limits are Franka's specification for the Panda.
-Units: m, rad, s. Joint vectors are (..., 7).
+"""Panda kinematics for the executor: Jacobians and batched, seeded IK on the shared model (chain, limits
+and FK in toolgen_common.panda). Units: m, rad, s. Joint vectors are (..., 7).
 """
 
 from __future__ import annotations
@@ -16,45 +11,8 @@ import numpy as np
 import pytorch_kinematics as pk
 import torch
 
+from toolgen_common.panda import Q_MAX, Q_MIN, PandaModel
 from toolgen_executor.config import IKConfig
-from toolgen_executor.limits import DQ_MAX, Q_MAX, Q_MIN
-
-# Modified DH (Craig): a_{i-1} [m], d_i [m], alpha_{i-1} [rad] for joints 1..7, then the flange (fixed).
-PANDA_DH = (
-    (0.0, 0.333, 0.0),
-    (0.0, 0.0, -math.pi / 2),
-    (0.0, 0.316, math.pi / 2),
-    (0.0825, 0.0, math.pi / 2),
-    (-0.0825, 0.384, -math.pi / 2),
-    (0.0, 0.0, math.pi / 2),
-    (0.088, 0.0, math.pi / 2),
-)
-FLANGE_D = 0.107
-HAND_TCP_OFFSET = 0.1034
-
-
-def panda_urdf() -> str:
-    """URDF of the Panda arm (kinematics and limits only), generated from the DH table."""
-    links = [f'<link name="panda_link{i}"/>' for i in range(9)] + ['<link name="panda_hand_tcp"/>']
-    joints = []
-    for i, (a, d, alpha) in enumerate(PANDA_DH, start=1):
-        # RotX(alpha) TransX(a) TransZ(d) RotZ(q) == origin (a, -d sin(alpha), d cos(alpha)), rpy (alpha, 0, 0).
-        xyz = f"{a} {-d * math.sin(alpha):.12g} {d * math.cos(alpha):.12g}"
-        joints.append(
-            f'<joint name="panda_joint{i}" type="revolute"><parent link="panda_link{i - 1}"/>'
-            f'<child link="panda_link{i}"/><origin xyz="{xyz}" rpy="{alpha} 0 0"/><axis xyz="0 0 1"/>'
-            f'<limit lower="{Q_MIN[i - 1]}" upper="{Q_MAX[i - 1]}" velocity="{DQ_MAX[i - 1]}" effort="87"/></joint>'
-        )
-    joints.append(
-        '<joint name="panda_joint8" type="fixed"><parent link="panda_link7"/><child link="panda_link8"/>'
-        f'<origin xyz="0 0 {FLANGE_D}" rpy="0 0 0"/></joint>'
-    )
-    joints.append(
-        '<joint name="panda_hand_tcp_joint" type="fixed"><parent link="panda_link8"/>'
-        f'<child link="panda_hand_tcp"/><origin xyz="0 0 {HAND_TCP_OFFSET}" rpy="0 0 {-math.pi / 4}"/></joint>'
-    )
-    return '<?xml version="1.0"?><robot name="panda">' + "".join(links + joints) + "</robot>"
-
 
 IK_CHUNK = 64  # waypoints per IK batch: a goal of H + 1 = 51 poses is one batch
 
@@ -89,21 +47,12 @@ class IKResult:
     reachable: np.ndarray
 
 
-class PandaKinematics:
+class PandaKinematics(PandaModel):
     """FK, Jacobians and IK of the Panda; `end_link` is `panda_link8` (flange) or `panda_hand_tcp`."""
 
     def __init__(self, end_link: str = "panda_link8", dtype=torch.float64):
-        self.end_link = end_link
-        self.dtype = dtype
-        self.chain = pk.build_serial_chain_from_urdf(panda_urdf(), end_link).to(dtype=dtype)
+        super().__init__(end_link, dtype)
         self.limits = torch.tensor(np.stack([Q_MIN, Q_MAX], axis=1), dtype=dtype)
-
-    def fk(self, q) -> np.ndarray:
-        """(..., 7) joint positions -> (..., 4, 4) pose of the end link in panda_link0."""
-        q = torch.as_tensor(np.asarray(q), dtype=self.dtype)
-        shape = q.shape[:-1]
-        T = self.chain.forward_kinematics(q.reshape(-1, 7)).get_matrix()
-        return T.reshape(shape + (4, 4)).numpy()
 
     def jacobian(self, q) -> np.ndarray:
         """(N, 7) -> (N, 6, 7) geometric Jacobian (linear; angular) in the base frame."""

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from toolgen_common.panda import DDDQ_MAX, DDQ_MAX, DQ_MAX, Q_MAX, Q_MIN, Q_READY
 from toolgen_common.poses import pose_matrix
-from toolgen_executor.limits import DDDQ_MAX, DDQ_MAX, DQ_MAX, Q_MAX, Q_MIN, Q_READY
 from toolgen_executor.planning import ExecutionPlan, TrajectoryPlanner
 
 

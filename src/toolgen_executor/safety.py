@@ -10,8 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from toolgen_common.panda import DDDQ_MAX, DDQ_MAX, DQ_MAX, Q_MAX, Q_MIN
 from toolgen_executor.config import WorkspaceBox
-from toolgen_executor.limits import DDDQ_MAX, DDQ_MAX, DQ_MAX, Q_MAX, Q_MIN
 
 
 class LimitViolationError(RuntimeError):

@@ -15,10 +15,10 @@ from sensor_msgs.msg import JointState
 from toolgen_interfaces.action import ExecuteToolTrajectory
 
 from node_process import NodeProcess
+from toolgen_common.panda import DDQ_MAX, DQ_MAX, Q_READY
 from toolgen_common.ros_conversions import matrix_to_pose, matrix_to_transform
 from toolgen_common.ros_env import lease_free_domain
 from toolgen_executor.kinematics import PandaKinematics
-from toolgen_executor.limits import DDQ_MAX, DQ_MAX, Q_READY
 
 R = ExecuteToolTrajectory.Result
 LIMIT_SCALE = 0.5

@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from toolgen_common.panda import DDDQ_MAX, DDQ_MAX, DQ_MAX, Q_MAX, Q_MIN, Q_READY
 from toolgen_executor.config import SmoothingConfig, WorkspaceBox
 from toolgen_executor.kinematics import PandaKinematics, UnreachableError
-from toolgen_executor.limits import DDDQ_MAX, DDQ_MAX, DQ_MAX, Q_MAX, Q_MIN, Q_READY
 from toolgen_executor.planning import InvalidTrajectoryError, TrajectoryPlanner, tool_to_flange_targets
 from toolgen_executor.safety import LimitViolationError, check_samples, fresh_samples
 from toolgen_executor.smoothing import smooth_waypoints, stop_trajectory

@@ -7,9 +7,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from toolgen_common.panda import DDQ_MAX, DQ_MAX, Q_READY
 from toolgen_executor.config import ExecutorConfig, SmoothingConfig
 from toolgen_executor.kinematics import UnreachableError
-from toolgen_executor.limits import DDQ_MAX, DQ_MAX, Q_READY
 from toolgen_executor.offline import demo_tool_path
 from toolgen_executor.planning import InvalidTrajectoryError, TrajectoryPlanner
 from toolgen_executor.safety import TrackingError
