@@ -1,0 +1,172 @@
+"""The sim bridge's core (ROS-free): the Taichi dough scene held by a simulated Panda, stepped in robot time.
+
+Frames: `panda_link0` (the robot base, z up) and the simulator's world (z up, table at z = 0) differ by a
+translation only: the settled dough's frame (its centroid projected onto the table, world axes) sits at
+`dough_in_base`. The tool is rigidly attached to the flange by the grasp `tool_in_flange`; its pose is
+FK(q) @ tool_in_flange. The tool starts where the arm holds it at `q_start` (the arm parks it: the task's
+own parked pose is not used); `random_initial_pose` draws the start configuration around `q_start`.
+
+Time: `advance(dt)` moves the arm (robot time); every `mpm_period_s` the simulator's tool follows the arm's
+tool pose with at most `max_steps_per_period` env steps within the per-step motion limits (the evaluation
+protocol's K = 5 steps per 0.5 s waypoint at the default 0.1 s). While neither the simulator's tool nor
+the arm's is within `contact_margin_m` of the dough's bounding box, the tool is moved there at once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from toolgen_common import HORIZON
+from toolgen_common.panda import Q_MAX, Q_MIN, Q_READY, PandaModel
+from toolgen_common.poses import pose_matrix, pose_vectors
+from toolgen_common.validation import check_range
+from toolgen_sim_bridge.arm import ArmConfig, SimulatedPanda
+from toolgen_sim_bridge.cameras import CameraRigConfig, render_views
+from toolgen_sim_bridge.env import SimulationDivergedError
+from toolgen_sim_bridge.plan_execution import dough_frame, settle, tracking_actions
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    profile: str = "cpu"  # simulator profile (toolgen_sim_bridge.config)
+    mpm_period_s: float = 0.1  # robot time per simulator update
+    max_steps_per_period: int = 5  # env steps a simulator update may take to catch up with the arm
+    contact_margin_m: float = 0.02  # farther than this from the dough's box, the tool is moved at once
+    dough_in_base: tuple[float, float, float] = (0.45, 0.0, 0.0)  # the dough frame's origin in panda_link0 [m]
+    # grasp: the tool frame in the flange (position + quaternion): 15 cm out, tool z up while the flange z points down
+    tool_in_flange: tuple[float, ...] = (0.0, 0.0, 0.15, 1.0, 0.0, 0.0, 0.0)
+    q_start: tuple[float, ...] = tuple(Q_READY)
+    random_start_rad: float = 0.3  # random_initial_pose: each joint of q_start moved by up to this
+    arm: ArmConfig = field(default_factory=ArmConfig)
+    cameras: CameraRigConfig = field(default_factory=CameraRigConfig)
+
+    def __post_init__(self):
+        check_range("mpm_period_s", self.mpm_period_s, 0.0, 10.0, low_inclusive=False)
+        check_range("max_steps_per_period", self.max_steps_per_period, 1, 1000, integer=True)
+        check_range("contact_margin_m", self.contact_margin_m, 0.0, 1.0)
+        check_range("random_start_rad", self.random_start_rad, 0.0, 1.0)
+        pose_matrix(self.tool_in_flange[:3], self.tool_in_flange[3:])  # raises on a bad grasp
+
+
+@dataclass
+class EpisodeState:
+    task: str
+    tool_name: str
+    goal_world: np.ndarray  # (N, 3)
+    start_particles: np.ndarray  # (N, 3) after the reset: s_0 of the score
+    world_in_base: np.ndarray  # (4, 4), a translation
+    particle_radius_m: float  # for the cameras: spheres of about the particles' spacing
+    diverged: str = ""  # why the simulation stopped, if it did
+    mpm_steps: int = 0
+    lag_m: float = 0.0  # worst distance of the simulator's tool origin behind the arm's after an update
+
+
+class SimBridgeCore:
+    def __init__(self, config: BridgeConfig | None = None, threads: int | None = None):
+        self.config = config or BridgeConfig()
+        self.threads = threads
+        self.model = PandaModel()
+        self.grasp = pose_matrix(self.config.tool_in_flange[:3], self.config.tool_in_flange[3:])
+        self.arm: SimulatedPanda | None = None
+        self.episode: EpisodeState | None = None
+        self.time_s = 0.0
+        self._since_update = 0.0
+
+    # ---- episode --------------------------------------------------------------------------------
+    def reset(self, task: str, goal_seed: int = 0, tool_name: str | None = None, random_initial_pose: bool = False,
+              library=None) -> EpisodeState:  # fmt: skip
+        """Sample the task's goal configuration, settle the dough, put the arm at its start holding the tool."""
+        from toolgen_sim_bridge.demo_generation import worker_sim
+        from toolgen_sim_bridge.library import load_library_tool
+        from toolgen_sim_bridge.rollout import simulate
+        from toolgen_sim_bridge.tasks import sample_task, scripted_actions
+
+        self.sim, sim_config = worker_sim(self.config.profile, task, self.threads)
+        instance = sample_task(task, goal_seed, sim_config.n_particles)
+        tool = load_library_tool(tool_name or instance.tool_name, sim_config.sdf_resolution, library=library)
+        if instance.goal is not None:
+            goal = instance.goal
+        else:  # scoops: where the scripted skill with the training tool takes the dough (as the evaluation)
+            training = load_library_tool(instance.tool_name, resolution=sim_config.sdf_resolution)
+            goal = simulate(self.sim, instance, training, scripted_actions(instance, HORIZON))[0][-1]
+        q0 = np.asarray(self.config.q_start, dtype=np.float64)
+        if random_initial_pose:
+            rng = np.random.default_rng([goal_seed, 1])
+            q0 = np.clip(q0 + rng.uniform(-1, 1, 7) * self.config.random_start_rad, Q_MIN, Q_MAX)
+        self.arm = SimulatedPanda(q0, self.config.arm)
+        self.tool = tool
+        settle(self.sim, instance, tool)
+        particles = self.sim.particles()[0]
+        world_in_base = np.eye(4)
+        world_in_base[:3, 3] = np.asarray(self.config.dough_in_base) - dough_frame(particles)[:3, 3]
+        radius = 0.6 * (instance.volume_m3 / len(particles)) ** (1 / 3)
+        self.episode = EpisodeState(task, tool.name, np.asarray(goal), particles.copy(), world_in_base, radius)
+        self.sim.teleport_tools(pose_vectors_flat(self.arm_tool_world()))
+        self.time_s, self._since_update = 0.0, 0.0
+        return self.episode
+
+    # ---- poses ----------------------------------------------------------------------------------
+    def arm_tool_world(self) -> np.ndarray:
+        """(4, 4) pose of the tool held by the arm, in the simulator's world."""
+        return np.linalg.inv(self.episode.world_in_base) @ self.model.fk(self.arm.q) @ self.grasp
+
+    def dough_in_base(self) -> np.ndarray:
+        frame = dough_frame(self.sim.particles()[0])
+        return self.episode.world_in_base @ frame
+
+    # ---- stepping -------------------------------------------------------------------------------
+    def command(self, q, t: float) -> None:
+        self.arm.command(q, t)
+
+    def advance(self, dt: float) -> None:
+        """Move the arm for `dt` seconds of robot time; update the simulator when its period is due."""
+        self.arm.advance(dt)
+        self.time_s += dt
+        self._since_update += dt
+        if self._since_update >= self.config.mpm_period_s - 1e-9 and not self.episode.diverged:
+            self._since_update = 0.0
+            self._follow_arm()
+
+    def _follow_arm(self) -> None:
+        target = pose_vectors_flat(self.arm_tool_world())
+        current = self.sim.tool_poses()[0]
+        if not (self._near_dough(current) or self._near_dough(target)):
+            self.sim.teleport_tools(target[None])
+            return
+        try:
+            for action in tracking_actions(current, target, self.sim.config, self.config.max_steps_per_period):
+                self.sim.step(action[None])
+                self.episode.mpm_steps += 1
+        except SimulationDivergedError as exc:
+            self.episode.diverged = str(exc)
+        lag = float(np.linalg.norm(self.sim.tool_poses()[0][:3] - target[:3]))
+        self.episode.lag_m = max(self.episode.lag_m, lag)
+
+    def _near_dough(self, pose: np.ndarray) -> bool:
+        particles = self.sim.particles()[0]
+        lo = particles.min(axis=0) - self.config.contact_margin_m
+        hi = particles.max(axis=0) + self.config.contact_margin_m
+        T = pose_matrix(pose[:3], pose[3:])
+        points = self.tool.points @ T[:3, :3].T + T[:3, 3]
+        return bool(np.all((points >= lo) & (points <= hi), axis=1).any())
+
+    # ---- observations ---------------------------------------------------------------------------
+    def score(self) -> float:
+        """Normalized Chamfer decrease from the reset's dough to now (the paper's metric)."""
+        from toolgen_sim_bridge.rollout import chamfer_scores
+
+        return chamfer_scores(self.episode.start_particles, self.sim.particles()[0], self.episode.goal_world)[0]
+
+    def camera_views(self, seed: int = 0):
+        """The three virtual cameras' views (clouds in their optical frames, nominal extrinsics in the world)."""
+        tool_world = pose_matrix(*np.split(self.sim.tool_poses()[0], [3]))
+        mesh = self.tool.mesh.transformed(tool_world[:3, :3], tool_world[:3, 3])
+        return render_views(self.sim.particles()[0], self.episode.particle_radius_m, mesh, self.config.cameras, seed)
+
+
+def pose_vectors_flat(T: np.ndarray) -> np.ndarray:
+    """(4, 4) -> (7,) position + quaternion (x, y, z, w)."""
+    position, quaternion = pose_vectors(T)
+    return np.concatenate([position, quaternion])
