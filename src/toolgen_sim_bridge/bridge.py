@@ -1,8 +1,8 @@
 """The sim bridge's core (ROS-free): the Taichi dough scene held by a simulated Panda, stepped in robot time.
 
 Frames: `panda_link0` (the robot base, z up) and the simulator's world (z up, table at z = 0) differ by a
-translation only: the settled dough's frame (its centroid projected onto the table, world axes) sits at
-`dough_in_base`. The tool is rigidly attached to the flange by the grasp `tool_in_flange`; its pose is
+translation only: the world's origin sits at `world_in_base` (the table, and the cameras on it, stay put;
+the dough frame, its centroid projected onto the table, lands where each sampled dough settles). The tool is rigidly attached to the flange by the grasp `tool_in_flange`; its pose is
 FK(q) @ tool_in_flange. The tool starts where the arm holds it at `q_start` (the arm parks it: the task's
 own parked pose is not used); `random_initial_pose` draws the start configuration around `q_start`.
 
@@ -34,7 +34,7 @@ class BridgeConfig:
     mpm_period_s: float = 0.1  # robot time per simulator update
     max_steps_per_period: int = 5  # env steps a simulator update may take to catch up with the arm
     contact_margin_m: float = 0.02  # farther than this from the dough's box, the tool is moved at once
-    dough_in_base: tuple[float, float, float] = (0.45, 0.0, 0.0)  # the dough frame's origin in panda_link0 [m]
+    world_in_base: tuple[float, float, float] = (0.45, 0.0, 0.0)  # the simulator's origin in panda_link0 [m]
     # grasp: the tool frame in the flange (position + quaternion): 15 cm out, tool z up while the flange z points down
     tool_in_flange: tuple[float, ...] = (0.0, 0.0, 0.15, 1.0, 0.0, 0.0, 0.0)
     q_start: tuple[float, ...] = tuple(Q_READY)
@@ -100,7 +100,7 @@ class SimBridgeCore:
         settle(self.sim, instance, tool)
         particles = self.sim.particles()[0]
         world_in_base = np.eye(4)
-        world_in_base[:3, 3] = np.asarray(self.config.dough_in_base) - dough_frame(particles)[:3, 3]
+        world_in_base[:3, 3] = self.config.world_in_base
         radius = 0.6 * (instance.volume_m3 / len(particles)) ** (1 / 3)
         self.episode = EpisodeState(task, tool.name, np.asarray(goal), particles.copy(), world_in_base, radius)
         self.sim.teleport_tools(pose_vectors_flat(self.arm_tool_world()))

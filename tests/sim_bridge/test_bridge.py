@@ -33,7 +33,9 @@ def test_reset_puts_the_held_tool_where_the_arm_holds_it_and_the_dough_where_con
     sim_tool = bridge.sim.tool_poses()[0]
     in_base = bridge.episode.world_in_base @ pose_matrix(sim_tool[:3], sim_tool[3:])
     np.testing.assert_allclose(in_base, held, atol=1e-6)
-    np.testing.assert_allclose(bridge.dough_in_base()[:3, 3], BridgeConfig().dough_in_base, atol=1e-6)
+    dough = bridge.episode.world_in_base @ np.append(bridge.sim.particles()[0].mean(axis=0), 1.0)
+    np.testing.assert_allclose(bridge.dough_in_base()[:2, 3], dough[:2], atol=1e-6)  # under the dough centroid
+    assert bridge.dough_in_base()[2, 3] == pytest.approx(BridgeConfig().world_in_base[2])  # on the table
     assert bridge.score() == pytest.approx(0.0, abs=1e-9)
     views = bridge.camera_views()
     assert [v.name for v in views] == ["cam0", "cam1", "cam2"]
