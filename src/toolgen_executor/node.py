@@ -17,6 +17,9 @@ Parameters:
   joint_state_timeout_s, base_frame: the fields of `ExecutorConfig` (toolgen_executor/config.py), with its
   defaults (100 Hz, 0.5 of Franka's velocity/acceleration/jerk limits, H+1 = 51 poses (0: any number),
   30 mm, 0.3 s, 2.0 s, panda_link0). An invalid value stops the node with a message naming it.
+  use_sim_time       (rclpy's own) true: streaming, stamps and joint_states freshness run on /clock (the sim
+                     bridge's simulated time), so a simulator slower than real time is followed, not aborted;
+                     a stopped /clock pauses the executor with the simulation.
 Robot state: sensor_msgs/JointState on `joint_states` (names panda_joint1..7).
 Run: `python -m toolgen_executor.node` (or in a graph with `toolgen launch`).
 """
@@ -96,8 +99,11 @@ class ExecutorNode(Node):
         self._joint_pub = self.create_publisher(JointState, JOINT_COMMAND_TOPIC, 10)
         self._trajectory_pub = self.create_publisher(JointTrajectoryMsg, JOINT_TRAJECTORY_TOPIC, 10)
         self._cartesian_pub = self.create_publisher(PoseStamped, CARTESIAN_GOAL_TOPIC, 10)
+        sim_time = bool(self.get_parameter("use_sim_time").value)
+        self._now = self._ros_seconds if sim_time else time.monotonic
         port = RobotPort(
-            clock=time.monotonic, sleep=time.sleep, send=self._send, measure=self._measure,
+            clock=self._now, sleep=self._ros_sleep if sim_time else time.sleep, send=self._send,
+            measure=self._measure,
             on_start=self._on_start, on_waypoint=self._on_waypoint, on_rest=self._on_rest,
         )  # fmt: skip
         self.core = StreamingCore(self.config, port)
@@ -111,6 +117,13 @@ class ExecutorNode(Node):
             f"serving {EXECUTE_ACTION} (output {self.config.output_mode}, {self.config.smoothing.control_rate_hz:g} Hz)"
         )
 
+    # ---------------------------------------------------------------- time (wall, or /clock with use_sim_time)
+    def _ros_seconds(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _ros_sleep(self, seconds: float) -> None:
+        self.get_clock().sleep_for(RosDuration(seconds=seconds))
+
     # ---------------------------------------------------------------- robot state
     def _on_joint_state(self, msg: JointState) -> None:
         try:
@@ -120,7 +133,7 @@ class ExecutorNode(Node):
         q = np.array([msg.position[i] for i in index])
         if np.isfinite(q).all():
             with self._state_lock:
-                self._measured = (q, time.monotonic())
+                self._measured = (q, self._now())
 
     def _measure(self):
         with self._state_lock:
@@ -131,7 +144,7 @@ class ExecutorNode(Node):
         """One joint sample, stamped with the time it is meant for."""
         if self.config.output_mode == "joint_state":
             msg = JointState(name=JOINT_NAMES, position=q.tolist(), velocity=dq.tolist())
-            msg.header.stamp = (self.get_clock().now() + RosDuration(seconds=due - time.monotonic())).to_msg()
+            msg.header.stamp = (self.get_clock().now() + RosDuration(seconds=due - self._now())).to_msg()
             self._joint_pub.publish(msg)
 
     def _on_start(self, plan: ExecutionPlan) -> None:

@@ -2,9 +2,10 @@
 
 Frames: `panda_link0` (the robot base, z up) and the simulator's world (z up, table at z = 0) differ by a
 translation only: the world's origin sits at `world_in_base` (the table, and the cameras on it, stay put;
-the dough frame, its centroid projected onto the table, lands where each sampled dough settles). The tool is rigidly attached to the flange by the grasp `tool_in_flange`; its pose is
-FK(q) @ tool_in_flange. The tool starts where the arm holds it at `q_start` (the arm parks it: the task's
-own parked pose is not used); `random_initial_pose` draws the start configuration around `q_start`.
+the dough frame, its centroid projected onto the table, lands where each sampled dough settles). The tool
+is rigidly attached to the flange by the grasp `tool_in_flange`; its pose is FK(q) @ tool_in_flange. The
+tool starts where the arm holds it at `q_start` (the arm parks it: the task's own parked pose is not used);
+`random_initial_pose` draws the start configuration around `q_start`.
 
 Time: `advance(dt)` moves the arm (robot time); every `mpm_period_s` the simulator's tool follows the arm's
 tool pose with at most `max_steps_per_period` env steps within the per-step motion limits (the evaluation

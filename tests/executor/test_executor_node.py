@@ -10,6 +10,7 @@ import rclpy
 from geometry_msgs.msg import PoseStamped
 from rclpy.action import ActionClient
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.time import Time as RosTime
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import JointState
 from toolgen_interfaces.action import ExecuteToolTrajectory
@@ -328,3 +329,52 @@ def test_a_goal_after_the_robot_stopped_publishing_gets_no_robot_state_and_nothi
         finally:
             node.stop()
             robot.stop()
+
+
+def test_with_use_sim_time_the_executor_streams_on_the_simulated_clock(tmp_path):
+    """A /clock at half of real time (a simulator slower than real time): the goal ends OK, its commands are
+    stamped in simulated time, and it takes about twice the plan's duration of wall time."""
+    from rosgraph_msgs.msg import Clock
+
+    with lease_free_domain() as domain:
+        env = {"ROS_DOMAIN_ID": str(domain.domain_id)}
+        context = rclpy.Context()
+        rclpy.init(context=context, domain_id=domain.domain_id)
+        clock_node = rclpy.create_node("sim_clock", context=context)
+        clock_pub = clock_node.create_publisher(Clock, "/clock", 10)
+        stop = threading.Event()
+
+        def tick():  # 5 ms of wall time -> 2.5 ms of simulated time
+            sim_ns = 1_000_000_000
+            while not stop.is_set():
+                sim_ns += 2_500_000
+                clock_pub.publish(Clock(clock=RosTime(nanoseconds=sim_ns).to_msg()))
+                time.sleep(0.005)
+
+        threading.Thread(target=tick, daemon=True).start()
+        robot = NodeProcess(str(ECHO_ROBOT), *map(str, Q_READY), log_path=tmp_path / "robot.log", env=env)
+        node = NodeProcess(
+            "toolgen_executor.node", "--ros-args", "-p", "use_sim_time:=true", "-p", "joint_state_timeout_s:=15.0",
+            log_path=tmp_path / "executor.log", env=env,
+        )  # fmt: skip
+        try:
+            robot.wait_for_output("echo robot ready")
+            node.wait_for_output("serving")
+            commands = []
+            start = time.monotonic()
+            result = run_goal_in_domain(
+                domain.domain_id, make_goal(period=0.05), [("joint_command", JointState, commands.append)]
+            )
+            wall_s = time.monotonic() - start - 3.0  # less the client's 1 s discovery wait and 2 s tail
+            assert result.error_code == R.OK, result.message
+            stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in commands])
+            sim_s = stamps[-1] - stamps[0]
+            print(f"sim time: plan {sim_s:.2f} s simulated, {wall_s:.2f} s wall")
+            assert 2.0 < sim_s < 5.0  # the 51-waypoint plan at 0.05 s, in simulated seconds
+            assert wall_s > 1.6 * sim_s  # followed the half-speed clock
+        finally:
+            stop.set()
+            node.stop()
+            robot.stop()
+            clock_node.destroy_node()
+            context.try_shutdown()
