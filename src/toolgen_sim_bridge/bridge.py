@@ -156,9 +156,13 @@ class SimBridgeCore:
     # ---- observations ---------------------------------------------------------------------------
     def score(self) -> float:
         """Normalized Chamfer decrease from the reset's dough to now (the paper's metric)."""
+        return self.chamfers()[0]
+
+    def chamfers(self) -> tuple[float, float, float]:
+        """(normalized Chamfer decrease, Chamfer distance to the goal after the reset, and now [m])."""
         from toolgen_sim_bridge.rollout import chamfer_scores
 
-        return chamfer_scores(self.episode.start_particles, self.sim.particles()[0], self.episode.goal_world)[0]
+        return chamfer_scores(self.episode.start_particles, self.sim.particles()[0], self.episode.goal_world)
 
     def camera_views(self, seed: int = 0):
         """The three virtual cameras' views (clouds in their optical frames, nominal extrinsics in the world)."""
@@ -171,3 +175,43 @@ def pose_vectors_flat(T: np.ndarray) -> np.ndarray:
     """(4, 4) -> (7,) position + quaternion (x, y, z, w)."""
     position, quaternion = pose_vectors(T)
     return np.concatenate([position, quaternion])
+
+
+@dataclass(frozen=True)
+class BridgeNodeConfig:
+    """The bridge node's streams and fault injection (its ROS parameters; the core's are in BridgeConfig)."""
+
+    control_rate_hz: float = 100.0  # arm updates, /clock and joint_states per simulated second
+    camera_rate_hz: float = 2.0  # camera clouds per simulated second
+    max_real_time_factor: float = 1.0  # never run faster than this many simulated seconds per wall second
+    drop_camera: str = ""  # fault: this camera publishes nothing
+    cloud_noise_m: float = 0.0  # fault: extra Gaussian noise on every cloud point [m]
+    stall_joint_states: bool = False  # fault: joint_states stop (the arm keeps following commands)
+    slow_down_s: float = 0.0  # fault: extra wall seconds per simulator update (a slower simulator)
+
+    def __post_init__(self):
+        check_range("control_rate_hz", self.control_rate_hz, 1.0, 10000.0)
+        check_range("camera_rate_hz", self.camera_rate_hz, 0.0, 100.0)
+        check_range("max_real_time_factor", self.max_real_time_factor, 0.0, 1000.0, low_inclusive=False)
+        check_range("cloud_noise_m", self.cloud_noise_m, 0.0, 0.1)
+        check_range("slow_down_s", self.slow_down_s, 0.0, 60.0)
+
+
+def rig_description(config: BridgeConfig, base_frame: str = "panda_link0") -> dict:
+    """The perception node's rig file for the bridge's cameras (nominal extrinsics, in the base frame)."""
+    from toolgen_sim_bridge.cameras import rig_poses
+
+    world_in_base = np.eye(4)
+    world_in_base[:3, 3] = config.world_in_base
+    cameras = []
+    for k, T in enumerate(rig_poses(config.cameras)):
+        position, quaternion = pose_vectors(world_in_base @ T)
+        cameras.append({"name": f"cam{k}", "topic": f"/cam{k}/points", "frame_id": f"cam{k}",
+                        "translation": position, "quaternion": quaternion})  # fmt: skip
+    origin = np.asarray(config.world_in_base, dtype=float)
+    return {
+        "base_frame": base_frame,
+        "cameras": cameras,
+        "workspace": {"min": (origin + [-0.3, -0.3, -0.02]).tolist(), "max": (origin + [0.3, 0.3, 0.3]).tolist()},
+        "dough_position": origin.tolist(),
+    }

@@ -12,6 +12,8 @@ find_package(action_msgs REQUIRED)
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/StageTiming.msg"
   "srv/PlanToolTrajectory.srv"
+  "srv/ResetScene.srv"
+  "srv/GetScore.srv"
   "action/ExecuteToolTrajectory.action"
   DEPENDENCIES builtin_interfaces std_msgs geometry_msgs sensor_msgs action_msgs
 )
