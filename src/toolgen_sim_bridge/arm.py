@@ -56,7 +56,7 @@ class SimulatedPanda:
         self.dq = np.zeros(7)
         self.target = q0.copy()
         self.check = CommandCheck()
-        self._previous: tuple[float, np.ndarray, np.ndarray | None] | None = None  # (time, q, velocity)
+        self._previous = None  # (time, q, velocity over the last interval, that interval's middle time)
 
     def command(self, q, t: float) -> None:
         """A joint position command meant for time `t` [s]; out-of-limit positions are clamped (and counted)."""
@@ -65,14 +65,14 @@ class SimulatedPanda:
             raise CommandError(f"a joint command needs 7 finite positions, got {np.asarray(q).tolist()}")
         self.check.record("position", float((np.abs(q - (Q_MAX + Q_MIN) / 2) / ((Q_MAX - Q_MIN) / 2)).max()))
         if self._previous is not None and t > self._previous[0]:
-            t0, q0, v0 = self._previous
-            velocity = (q - q0) / (t - t0)
+            t0, q0, velocity0, mid0 = self._previous
+            velocity, mid = (q - q0) / (t - t0), (t + t0) / 2  # the velocity at the interval's middle
             self.check.record("velocity", float((np.abs(velocity) / DQ_MAX).max()))
-            if v0 is not None:
-                self.check.record("acceleration", float((np.abs(velocity - v0) / (t - t0) / DDQ_MAX).max()))
-            self._previous = (t, q, velocity)
+            if velocity0 is not None:
+                self.check.record("acceleration", float((np.abs(velocity - velocity0) / (mid - mid0) / DDQ_MAX).max()))
+            self._previous = (t, q, velocity, mid)
         elif self._previous is None:
-            self._previous = (t, q, None)
+            self._previous = (t, q, None, None)
         self.check.commands += 1
         self.target = np.clip(q, Q_MIN, Q_MAX)
 

@@ -7,6 +7,7 @@ import time
 import numpy as np
 import pytest
 import rclpy
+from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
@@ -136,3 +137,58 @@ def test_a_camera_dropped_at_run_time_stops_publishing(bridge):
     counts = {k: len(v) for k, v in client.clouds.items()}
     client.wait(lambda: len(client.clouds[0]) >= counts[0] + 2, timeout=30, what="cam0")
     assert len(client.clouds[1]) == counts[1]  # cam1 silent
+
+
+def test_the_executor_on_simulated_time_rolls_the_dough_through_the_bridge(bridge, tmp_path):
+    """Executor (use_sim_time) + bridge over DDS: the scripted roll's 51 tool poses (what a plan holds),
+    computed here, executed through IK, Ruckig and joint_command; the bridge scores the dough."""
+    from rclpy.action import ActionClient
+    from toolgen_interfaces.action import ExecuteToolTrajectory
+
+    from toolgen_common import HORIZON
+    from toolgen_common.poses import pose_matrix
+    from toolgen_common.ros_conversions import matrix_to_pose, matrix_to_transform
+    from toolgen_sim_bridge.bridge import BridgeConfig
+    from toolgen_sim_bridge.demo_generation import worker_sim
+    from toolgen_sim_bridge.library import load_library_tool
+    from toolgen_sim_bridge.plan_execution import dough_frame, settle
+    from toolgen_sim_bridge.rollout import simulate
+    from toolgen_sim_bridge.tasks import sample_task, scripted_actions
+
+    client, _, _ = bridge
+    executor = NodeProcess("toolgen_executor.node", "--ros-args", "-p", "use_sim_time:=true",
+                           "-p", "joint_state_timeout_s:=15.0", log_path=tmp_path / "executor.log")  # fmt: skip
+    try:
+        assert client.call(client.reset, ResetScene.Request(task="roll", goal_seed=0)).success
+        sim, config = worker_sim("cpu", "roll", None)
+        instance = sample_task("roll", 0, config.n_particles)
+        tool = load_library_tool(instance.tool_name, config.sdf_resolution)
+        settle(sim, instance, tool)
+        frame = dough_frame(sim.particles()[0])
+        _, poses = simulate(sim, instance, tool, scripted_actions(instance, HORIZON, config.max_step_translation_m))
+        goal = ExecuteToolTrajectory.Goal(waypoint_period=0.5)
+        for p in poses:
+            goal.tool_poses.append(PoseStamped(pose=matrix_to_pose(np.linalg.inv(frame) @ pose_matrix(p[:3], p[3:]))))
+            goal.tool_poses[-1].header.frame_id = "dough"
+        dough_in_base = np.eye(4)
+        dough_in_base[:3, 3] = np.asarray(BridgeConfig().world_in_base) + frame[:3, 3]
+        goal.dough_in_base.header.frame_id = "panda_link0"
+        goal.dough_in_base.pose = matrix_to_pose(dough_in_base)
+        grasp = BridgeConfig().tool_in_flange
+        goal.tool_to_flange = matrix_to_transform(pose_matrix(grasp[:3], grasp[3:]))
+        executor.wait_for_output("serving")
+        action = ActionClient(client.node, ExecuteToolTrajectory, "/execute_tool_trajectory")
+        assert action.wait_for_server(timeout_sec=30)
+        future = action.send_goal_async(goal)
+        client.wait(future.done, timeout=60, what="goal acceptance")
+        result_future = future.result().get_result_async()
+        client.wait(result_future.done, timeout=400, what="the executor's result")
+        result = result_future.result().result
+        score = client.call(client.score, GetScore.Request())
+        print(f"loop: executor {result.error_code} {result.message!r}; NCD {score.normalized_chamfer_decrease:.3f}, "
+              f"real-time factor {score.real_time_factor:.2f}, {score.env_steps} env steps")  # fmt: skip
+        assert result.error_code == ExecuteToolTrajectory.Result.OK, result.message
+        assert score.normalized_chamfer_decrease > 0.8 and not score.diverged
+        assert score.limit_violations == 0
+    finally:
+        executor.stop()
