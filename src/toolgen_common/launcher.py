@@ -56,6 +56,7 @@ BUILTIN_GRAPHS: dict[str, tuple[NodeSpec, ...]] = {
     "executor": (NodeSpec("executor", "toolgen_executor.node"),),
     "perception": (NodeSpec("perception", "toolgen_perception.node"),),
     "planner_executor": (NodeSpec("planner", "toolgen_planner.node"), NodeSpec("executor", "toolgen_executor.node")),
+    "sim_bridge": (NodeSpec("sim_bridge", "toolgen_sim_bridge.node"),),
 }
 
 
