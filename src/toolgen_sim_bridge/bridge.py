@@ -84,9 +84,10 @@ class SimBridgeCore:
         from toolgen_sim_bridge.rollout import simulate
         from toolgen_sim_bridge.tasks import sample_task, scripted_actions
 
-        self.sim, sim_config = worker_sim(self.config.profile, task, self.threads)
+        sim, sim_config = worker_sim(self.config.profile, task, self.threads)
         instance = sample_task(task, goal_seed, sim_config.n_particles)
         tool = load_library_tool(tool_name or instance.tool_name, sim_config.sdf_resolution, library=library)
+        self.sim, self.episode = sim, None  # from here on the previous scene is gone
         if instance.goal is not None:
             goal = instance.goal
         else:  # scoops: where the scripted skill with the training tool takes the dough (as the evaluation)

@@ -101,6 +101,10 @@ class SimBridgeNode(Node):
         except ValueError:
             self.get_logger().warning(f"joint_command without the joints {list(PANDA_JOINT_NAMES)}: ignored")
             return
+        if len(msg.position) != len(msg.name):
+            names, positions = len(msg.name), len(msg.position)
+            self.get_logger().warning(f"joint_command with {names} names and {positions} positions: ignored")
+            return
         due = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
         with self._commands_lock:
             self._commands.append((due, np.array([msg.position[i] for i in index])))
@@ -174,6 +178,8 @@ class SimBridgeNode(Node):
         dt = 1.0 / self.stream.control_rate_hz
         with self._lock:
             core = self.core
+            if core.episode is None:  # a reset failed half-way: the scene is gone until the next one
+                return
             horizon = core.time_s + dt
             with self._commands_lock:
                 if any(c[0] > horizon + STAMP_AHEAD_S for c in self._commands):

@@ -139,6 +139,18 @@ def test_a_camera_dropped_at_run_time_stops_publishing(bridge):
     assert len(client.clouds[1]) == counts[1]  # cam1 silent
 
 
+def test_malformed_joint_commands_are_ignored_and_the_bridge_keeps_running(bridge):
+    client, node, _ = bridge
+    names = [f"panda_joint{i}" for i in range(1, 8)]
+    client.command_pub.publish(JointState(name=names, position=[0.0, 0.1, 0.2]))  # 7 names, 3 positions
+    client.command_pub.publish(JointState(name=["elbow"], position=[1.0]))  # another robot's joints
+    client.command_pub.publish(JointState(name=names, position=[float("nan")] * 7))
+    count = len(client.joints)
+    client.wait(lambda: len(client.joints) > count + 20, timeout=30, what="joint_states after bad commands")
+    assert node.proc.poll() is None
+    assert "3 positions: ignored" in node.output() and "joint_command refused" in node.output()
+
+
 def test_the_executor_on_simulated_time_rolls_the_dough_through_the_bridge(bridge, tmp_path):
     """Executor (use_sim_time) + bridge over DDS: the scripted roll's 51 tool poses (what a plan holds),
     computed here, executed through IK, Ruckig and joint_command; the bridge scores the dough."""
@@ -166,7 +178,7 @@ def test_the_executor_on_simulated_time_rolls_the_dough_through_the_bridge(bridg
         settle(sim, instance, tool)
         frame = dough_frame(sim.particles()[0])
         _, poses = simulate(sim, instance, tool, scripted_actions(instance, HORIZON, config.max_step_translation_m))
-        goal = ExecuteToolTrajectory.Goal(waypoint_period=0.5)
+        goal = ExecuteToolTrajectory.Goal(waypoint_period=0.25)  # half the default: half the wall time
         for p in poses:
             goal.tool_poses.append(PoseStamped(pose=matrix_to_pose(np.linalg.inv(frame) @ pose_matrix(p[:3], p[3:]))))
             goal.tool_poses[-1].header.frame_id = "dough"
