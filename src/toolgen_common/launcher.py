@@ -4,7 +4,9 @@ launch / launch_ros are not installable from wheels, so this is the project's la
 - sets ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a free ROS_DOMAIN_ID unless the user set them,
 - prefixes every output line of a node with its name,
 - on Ctrl-C (SIGINT) or SIGTERM stops all nodes (SIGINT, then SIGTERM, then SIGKILL after grace periods),
-- when a node crashes (non-zero exit) stops the others and exits with status 1.
+- when a node crashes (non-zero exit) stops the others and exits with status 1,
+- gives the run a folder of its own (printed; kept afterwards): `{run_dir}` in a node's args becomes its path
+  (the `sim` graph passes the bridge's rig file to the perception node that way).
 Children get PR_SET_PDEATHSIG so they die with the launcher even if it is killed with SIGKILL.
 """
 
@@ -16,6 +18,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -57,6 +60,17 @@ BUILTIN_GRAPHS: dict[str, tuple[NodeSpec, ...]] = {
     "perception": (NodeSpec("perception", "toolgen_perception.node"),),
     "planner_executor": (NodeSpec("planner", "toolgen_planner.node"), NodeSpec("executor", "toolgen_executor.node")),
     "sim_bridge": (NodeSpec("sim_bridge", "toolgen_sim_bridge.node"),),
+    # The whole graph on the simulator: everyone on the bridge's /clock; perception reads the bridge's rig.
+    "sim": (
+        NodeSpec("sim_bridge", "toolgen_sim_bridge.node", ("--ros-args", "-p", "rig_out:={run_dir}/rig.yaml")),
+        NodeSpec(
+            "perception",
+            "toolgen_perception.node",
+            ("--ros-args", "-p", "rig:={run_dir}/rig.yaml", "-p", "use_sim_time:=true"),
+        ),
+        NodeSpec("planner", "toolgen_planner.node", ("--ros-args", "-p", "use_sim_time:=true")),
+        NodeSpec("executor", "toolgen_executor.node", ("--ros-args", "-p", "use_sim_time:=true")),
+    ),
 }
 
 
@@ -124,11 +138,12 @@ class Launcher:
         env, lease = localhost_ros_env()
         env.update(self.config.extra_env)
         env["PYTHONUNBUFFERED"] = "1"
+        run_dir = tempfile.mkdtemp(prefix="toolgen-run-")
         self._say(
             "launch",
             f"ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']} "
             f"ROS_AUTOMATIC_DISCOVERY_RANGE={env['ROS_AUTOMATIC_DISCOVERY_RANGE']} "
-            f"nodes: {', '.join(n.name for n in self.config.nodes)}",
+            f"nodes: {', '.join(n.name for n in self.config.nodes)}; run folder {run_dir}",
         )
         pumps = []
         crashed: list[str] = []
@@ -138,7 +153,7 @@ class Launcher:
                     sys.executable,
                     "-m",
                     spec.module,
-                    *spec.args,
+                    *(arg.replace("{run_dir}", run_dir) for arg in spec.args),
                     "--ros-args",
                     "-r",
                     f"__node:={spec.name}",

@@ -27,6 +27,7 @@ from dataclasses import fields
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import PointCloud2
@@ -69,8 +70,10 @@ class PerceptionNode(Node):
         self.pipeline = None
         self.sync = None
         self._load_rig()
-        self.create_timer(0.25 / self.config.fuse_rate_hz, self._tick)  # a fusion starts soon after the last ends
-        self.create_timer(self.config.status_period_s / 5, self._heartbeat)
+        # Wall-clock timers, also under use_sim_time: status must flow while a simulator's /clock stands still.
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(0.25 / self.config.fuse_rate_hz, self._tick, clock=steady)  # soon after the last fusion
+        self.create_timer(self.config.status_period_s / 5, self._heartbeat, clock=steady)
 
     def _load_rig(self) -> None:
         try:
