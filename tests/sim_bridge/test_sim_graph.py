@@ -33,6 +33,7 @@ def test_the_sim_graph_fuses_the_bridge_cameras_into_the_dough(tmp_path):
                                 stderr=subprocess.STDOUT)  # fmt: skip
     context = rclpy.Context()
     rclpy.init(context=context)
+    executor = SingleThreadedExecutor(context=context)
     try:
         for ready in ("sim bridge ready", "perception ready", "serving /plan_tool_trajectory", "serving /execute"):
             wait_for(log, ready, proc)
@@ -41,7 +42,6 @@ def test_the_sim_graph_fuses_the_bridge_cameras_into_the_dough(tmp_path):
         node.create_subscription(DiagnosticStatus, "perception_status", statuses.append, 50)
         node.create_subscription(PointCloud2, "dough_cloud", dough.append, 2)
         reset = node.create_client(ResetScene, "/sim_bridge/reset_scene")
-        executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         threading.Thread(target=executor.spin, daemon=True).start()
         assert reset.wait_for_service(timeout_sec=30)
@@ -65,6 +65,7 @@ def test_the_sim_graph_fuses_the_bridge_cameras_into_the_dough(tmp_path):
         assert np.linalg.norm(centroid[:2] - origin[:2]) < 0.02, centroid  # the roll dough: within 1 cm of it
         assert dough[-1].header.frame_id == "panda_link0"
     finally:
+        executor.shutdown()  # before the context: a spinning executor raises when its context goes
         context.try_shutdown()
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=60) == 0, log.read_text()[-3000:]
