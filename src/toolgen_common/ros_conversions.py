@@ -1,4 +1,5 @@
-"""geometry_msgs <-> 4x4 numpy poses (quaternions x, y, z, w); invalid poses raise poses.PoseError."""
+"""geometry_msgs <-> 4x4 numpy poses (quaternions x, y, z, w; invalid poses raise poses.PoseError), and stamps
+-> seconds."""
 
 from __future__ import annotations
 
@@ -23,6 +24,11 @@ def matrix_to_pose(T: np.ndarray) -> Pose:
     (pose.position.x, pose.position.y, pose.position.z), quaternion = pose_vectors(T)
     pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = quaternion
     return pose
+
+
+def stamp_to_seconds(stamp) -> float:
+    """builtin_interfaces/Time -> seconds (float)."""
+    return stamp.sec + 1e-9 * stamp.nanosec
 
 
 def matrix_to_transform(T: np.ndarray) -> Transform:

@@ -12,10 +12,10 @@ FILL_AXES = ("x", "y", "z")
 
 @dataclass(frozen=True)
 class FusionConfig:
-    voxel_m: float = 0.002  # output grid (the paper's 2 mm); each camera's cloud is reduced to it before ICP
+    voxel_m: float = 0.002  # output grid (the paper's 2 mm)
     max_camera_points: int = 1_000_000  # larger clouds are thinned (every k-th point) first: bounds the time
     outlier_cell_spacings: float = 1.5  # outlier cells, in point spacings: neighbours count in 3x3x3 cells
-    outlier_density_ratio: float = 0.1  # kept: at least this share of the camera's median count (0: keep all)
+    outlier_density_ratio: float = 0.1  # kept: at least this share of the 90th-percentile count (0: keep all)
     outlier_min_points: int = 3  # ... and at least this many points in the block
     min_camera_points: int = 200  # a camera left with fewer points (after crop and outlier removal) is excluded
     min_icp_fitness: float = 0.3  # a camera whose ICP fitness is lower does not overlap the others: excluded

@@ -1,7 +1,7 @@
 """Multi-camera fusion into the dough and tool clouds ToolGen needs (the paper's real-world pipeline).
 
 per-camera clouds (camera frames) -> thinned to at most `max_camera_points` -> base frame through the rig
-extrinsics -> crop to the workspace -> outlier removal (sparse neighbourhoods) -> 2 mm voxels -> ICP refinement of every
+extrinsics -> crop to the workspace -> outlier removal (sparse neighbourhoods) -> ICP refinement of every
 camera against the cameras before it (GICP or point-to-plane, coarse to fine; a camera that does not
 overlap them is excluded) -> table plane removal (RANSAC) -> dough / tool segmentation (clustering) ->
 hollow fill of the dough -> 2 mm voxel grid -> optional fixed-size sample.
@@ -9,7 +9,7 @@ hollow fill of the dough -> 2 mm voxel grid -> optional fixed-size sample.
 A camera whose cloud is unusable (nothing in the workspace, only noise, no overlap with the others) is
 excluded and named in `PerceptionResult.excluded`; the fusion fails only when no camera is left.
 Time is bounded whatever the input size: every stage after the thinning sees at most
-`max_camera_points` per camera, and from ICP on only the workspace's 2 mm voxels.
+`max_camera_points` per camera, and ICP only each camera's voxel grids.
 
 All clouds are (N, 3) float arrays [m]; outputs are in the rig's base frame.
 """

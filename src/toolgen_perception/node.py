@@ -36,7 +36,7 @@ from toolgen_common.interfaces import DOUGH_CLOUD_TOPIC, DOUGH_POSE_TOPIC, PERCE
 from toolgen_common.node_main import run_node
 from toolgen_common.pointcloud2 import cloud_to_numpy, numpy_to_cloud
 from toolgen_common.points import CloudError
-from toolgen_common.ros_conversions import matrix_to_pose
+from toolgen_common.ros_conversions import matrix_to_pose, stamp_to_seconds
 from toolgen_perception.config import StreamConfig
 from toolgen_perception.fusion import PerceptionError, PerceptionPipeline
 from toolgen_perception.rig import RigError, load_rig
@@ -45,19 +45,14 @@ from toolgen_perception.sync import CloudSynchroniser, SyncedSet
 CLOUD_QOS = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE)
 
 
-def stamp_seconds(msg) -> float:
-    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-
-
 class PerceptionNode(Node):
     def __init__(self):
         super().__init__("perception")
         self.rig_path = self.declare_parameter("rig", "").value
         defaults = StreamConfig()
         self.config = StreamConfig(
-            **{f.name: type(getattr(defaults, f.name))(self.declare_parameter(f.name, getattr(defaults, f.name)).value)
-               for f in fields(StreamConfig)}
-        )  # fmt: skip
+            **{f.name: self.declare_parameter(f.name, getattr(defaults, f.name)).value for f in fields(defaults)}
+        )
         self._dough_pub = self.create_publisher(PointCloud2, DOUGH_CLOUD_TOPIC, 2)
         self._tool_pub = self.create_publisher(PointCloud2, TOOL_CLOUD_TOPIC, 2)
         self._pose_pub = self.create_publisher(PoseStamped, DOUGH_POSE_TOPIC, 2)
@@ -93,7 +88,7 @@ class PerceptionNode(Node):
         self.get_logger().info(f"perception ready: {names}; publishing in {rig.base_frame}")
 
     def _on_cloud(self, camera: str, msg: PointCloud2) -> None:
-        self.sync.add(camera, stamp_seconds(msg), time.monotonic(), msg)
+        self.sync.add(camera, stamp_to_seconds(msg.header.stamp), time.monotonic(), msg)
 
     def _status(self, level: bytes, message: str, values: dict | None = None) -> None:
         status = DiagnosticStatus(level=level, name="toolgen_perception", message=message)
@@ -171,7 +166,7 @@ class PerceptionNode(Node):
             self._status(DiagnosticStatus.ERROR, f"fusion failed: {exc}{self._problem_text(problems)}")
             return
         problems.update(result.excluded)
-        stamp = max((f.payload.header.stamp for f in synced.frames.values()), key=lambda s: (s.sec, s.nanosec))
+        stamp = max((f.payload.header.stamp for f in synced.frames.values()), key=stamp_to_seconds)
         self._dough_pub.publish(numpy_to_cloud(result.dough, rig.base_frame, stamp=stamp))
         if len(result.tool):
             self._tool_pub.publish(numpy_to_cloud(result.tool, rig.base_frame, stamp=stamp))

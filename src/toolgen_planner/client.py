@@ -12,6 +12,7 @@ import numpy as np
 
 from toolgen_common.interfaces import PLAN_SERVICE
 from toolgen_common.pointcloud2 import numpy_to_cloud
+from toolgen_common.ros_conversions import stamp_to_seconds
 
 
 @dataclass(frozen=True)
@@ -67,7 +68,7 @@ def response_summary(response) -> dict:
         "chosen_tool_index": int(response.chosen_tool_index),
         "tool_poses": [
             {
-                "t": p.header.stamp.sec + 1e-9 * p.header.stamp.nanosec,
+                "t": stamp_to_seconds(p.header.stamp),
                 "position": [p.pose.position.x, p.pose.position.y, p.pose.position.z],
                 "orientation_xyzw": [
                     p.pose.orientation.x,

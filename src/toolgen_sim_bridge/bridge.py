@@ -105,7 +105,7 @@ class SimBridgeCore:
         world_in_base[:3, 3] = self.config.world_in_base
         radius = 0.6 * (instance.volume_m3 / len(particles)) ** (1 / 3)
         self.episode = EpisodeState(task, tool.name, np.asarray(goal), particles.copy(), world_in_base, radius)
-        self.sim.teleport_tools(pose_vectors_flat(self.arm_tool_world()))
+        self.sim.teleport_tools(np.concatenate(pose_vectors(self.arm_tool_world())))
         self.time_s, self._since_update = 0.0, 0.0
         return self.episode
 
@@ -132,9 +132,14 @@ class SimBridgeCore:
             self._follow_arm()
 
     def _follow_arm(self) -> None:
-        target = pose_vectors_flat(self.arm_tool_world())
+        target = np.concatenate(pose_vectors(self.arm_tool_world()))
         current = self.sim.tool_poses()[0]
-        if not (self._near_dough(current) or self._near_dough(target)):
+        particles = self.sim.particles()[0]
+        box = (
+            particles.min(axis=0) - self.config.contact_margin_m,
+            particles.max(axis=0) + self.config.contact_margin_m,
+        )
+        if not (self._touches(current, box) or self._touches(target, box)):
             self.sim.teleport_tools(target[None])
             return
         try:
@@ -146,10 +151,9 @@ class SimBridgeCore:
         lag = float(np.linalg.norm(self.sim.tool_poses()[0][:3] - target[:3]))
         self.episode.lag_m = max(self.episode.lag_m, lag)
 
-    def _near_dough(self, pose: np.ndarray) -> bool:
-        particles = self.sim.particles()[0]
-        lo = particles.min(axis=0) - self.config.contact_margin_m
-        hi = particles.max(axis=0) + self.config.contact_margin_m
+    def _touches(self, pose: np.ndarray, box: tuple[np.ndarray, np.ndarray]) -> bool:
+        """Whether the tool at `pose` (7,) has a surface point inside `box` (lo, hi)."""
+        lo, hi = box
         T = pose_matrix(pose[:3], pose[3:])
         points = self.tool.points @ T[:3, :3].T + T[:3, 3]
         return bool(np.all((points >= lo) & (points <= hi), axis=1).any())
@@ -170,12 +174,6 @@ class SimBridgeCore:
         tool_world = pose_matrix(*np.split(self.sim.tool_poses()[0], [3]))
         mesh = self.tool.mesh.transformed(tool_world[:3, :3], tool_world[:3, 3])
         return render_views(self.sim.particles()[0], self.episode.particle_radius_m, mesh, self.config.cameras, seed)
-
-
-def pose_vectors_flat(T: np.ndarray) -> np.ndarray:
-    """(4, 4) -> (7,) position + quaternion (x, y, z, w)."""
-    position, quaternion = pose_vectors(T)
-    return np.concatenate([position, quaternion])
 
 
 @dataclass(frozen=True)

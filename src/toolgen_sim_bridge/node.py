@@ -39,6 +39,7 @@ from toolgen_common import TASKS
 from toolgen_common.interfaces import GOAL_CLOUD_TOPIC, JOINT_COMMAND_TOPIC, JOINT_STATES_TOPIC, PANDA_JOINT_NAMES
 from toolgen_common.node_main import run_node
 from toolgen_common.pointcloud2 import numpy_to_cloud
+from toolgen_common.ros_conversions import stamp_to_seconds
 from toolgen_sim_bridge.arm import ArmConfig, CommandError
 from toolgen_sim_bridge.bridge import BridgeConfig, BridgeNodeConfig, SimBridgeCore, rig_description
 
@@ -105,7 +106,7 @@ class SimBridgeNode(Node):
             names, positions = len(msg.name), len(msg.position)
             self.get_logger().warning(f"joint_command with {names} names and {positions} positions: ignored")
             return
-        due = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        due = stamp_to_seconds(msg.header.stamp)
         with self._commands_lock:
             self._commands.append((due, np.array([msg.position[i] for i in index])))
 
