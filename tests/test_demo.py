@@ -1,27 +1,20 @@
-"""`toolgen demo` (what `make demo` runs) end to end."""
+"""`toolgen demo` (what `make demo` runs) end to end: two closed-loop Roll episodes on one sim graph. Slow
+(about 4 minutes here); the default run keeps the one-episode loop of tests/test_run_task.py."""
 
 import json
 import subprocess
 import sys
 
+import pytest
 
-def test_demo_runs_every_step_and_reports_real_results(tmp_path):
-    result = subprocess.run(
-        [sys.executable, "-m", "toolgen_app.cli", "demo", "--out", str(tmp_path)],
-        capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+
+@pytest.mark.slow
+def test_demo_runs_the_closed_loop_with_the_training_and_a_novel_tool(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "toolgen_app.cli", "demo", "--out", str(tmp_path)],
+                            capture_output=True, text=True, timeout=900)  # fmt: skip
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
-    for text in ("valid request  -> OK: planned 51 poses", "NAN_IN_CLOUD", "launcher exit status after Ctrl-C: 0",
-                 "pose optimisation (fast, H=50)", "executor dry run", "perception:", "simulator:",
-                 "not run yet"):  # fmt: skip
-        assert text in result.stdout, text
-    responses = json.loads((tmp_path / "responses.json").read_text())
-    assert responses["alignment"]["max_position_error_mm"] < 5
-    assert responses["executor"]["worst_limit_ratio"] <= 1 + 1e-6
-    assert (
-        abs(responses["perception"]["dough_volume_cm3"] / responses["perception"]["true_dough_volume_cm3"] - 1) < 0.05
-    )
-    assert (tmp_path / "executor.png").stat().st_size > 10_000
-    assert responses["valid_request"]["success"] and len(responses["valid_request"]["tool_poses"]) == 51
-    assert responses["simulator"]["normalized_chamfer_decrease"] > 0.3  # ToolGen's plan cuts the dough
-    assert (tmp_path / "sim_cut.png").stat().st_size > 10_000
+    assert "training tool: roll / pin_plain: executor OK" in result.stdout, result.stdout[-3000:]
+    assert "novel tool   : roll / pin_handled: executor" in result.stdout
+    summary = json.loads((tmp_path / "0_roll_training" / "summary.json").read_text())
+    assert summary["score"]["normalized_chamfer_decrease"] > 0.6 and summary["score"]["limit_violations"] == 0
+    assert (tmp_path / "1_roll_pin_handled" / "summary.json").exists()

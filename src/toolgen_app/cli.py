@@ -9,6 +9,7 @@ toolgen execute --dry-run            the executor (toolgen_executor/cli.py)
 toolgen sim ... | demos ...          the simulator and demonstrations (toolgen_sim_bridge/cli.py)
 toolgen eval                         ToolGen and references in the simulator (toolgen_eval/cli.py)
 toolgen bench TARGET                 benchmarks that print JSON (each role adds its targets)
+toolgen run-task                     one closed-loop episode on the sim graph (toolgen_app/run_task.py)
 toolgen demo                         the main job (`make demo`)
 
 Exit codes: 0 success, 1 a runtime failure (a diverged simulation, a timeout, an infeasible plan),
@@ -20,8 +21,9 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
-from toolgen_common.cli_support import report_failure
+from toolgen_common.cli_support import EXIT_ERROR_ANSWER, add_task_argument, report_failure
 from toolgen_common.launcher import run_node_module
 from toolgen_eval import cli as eval_cli
 from toolgen_executor import cli as executor_cli
@@ -29,6 +31,7 @@ from toolgen_model import cli as model_cli
 from toolgen_perception import cli as perception_cli
 from toolgen_planner import cli as planner_cli
 from toolgen_sim_bridge import cli as sim_bridge_cli
+from toolgen_sim_bridge.cli import units_arguments
 
 ROLE_CLIS = (planner_cli, model_cli, perception_cli, executor_cli, sim_bridge_cli, eval_cli)
 
@@ -45,6 +48,25 @@ def _cmd_demo(args) -> int:
     return run_demo(out_dir=args.out)
 
 
+def _cmd_run_task(args) -> int:
+    import json
+
+    from toolgen_app.run_task import RunTaskConfig, RunTaskError, run_task
+
+    config = RunTaskConfig(task=args.task, tool=args.tool or "", tool_mesh=args.tool_mesh or "",
+                           tool_mesh_scale=args.scale or 0.0, tool_mesh_longest_side_m=args.longest_side or 0.0,
+                           tool_friction=args.friction, seed=args.seed, random_initial_pose=args.random_initial_pose,
+                           record_cameras=args.record_cameras,
+                           **({"waypoint_period_s": args.waypoint_period} if args.waypoint_period else {}))  # fmt: skip
+    try:
+        summary = run_task(config, Path(args.out), attach=args.attach)
+    except RunTaskError as exc:
+        print(f"toolgen run-task: {exc} (summary: {Path(args.out) / 'summary.json'})", file=sys.stderr)
+        return exc.exit_code
+    print(json.dumps(summary, indent=2))
+    return 0 if summary["execution"]["success"] else EXIT_ERROR_ANSWER
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="toolgen", description="ToolGen on ROS 2: tool-use trajectories for dough.")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -57,6 +79,23 @@ def build_parser() -> argparse.ArgumentParser:
     bench_targets = bench.add_subparsers(dest="target", required=True)
     for role in ROLE_CLIS:
         role.register(commands, bench_targets)
+
+    p = commands.add_parser("run-task", help="one closed-loop episode on the sim graph (reset, perceive, plan, "
+                            "execute, score); prints a JSON summary")  # fmt: skip
+    add_task_argument(p)
+    tools = p.add_mutually_exclusive_group()
+    tools.add_argument("--tool", help="library tool held by the arm (default: the task's training tool)")
+    tools.add_argument("--tool-mesh", help="your own tool mesh (.obj .ply .stl .glb .gltf .off), its frame the grasp's")
+    units_arguments(p)
+    p.add_argument("--friction", type=float, default=0.0, help="tool friction for --tool-mesh")
+    p.add_argument("--seed", type=int, default=0, help="goal configuration of the task (and the random start)")
+    p.add_argument("--random-initial-pose", action="store_true", help="start the arm at a random configuration")
+    p.add_argument("--waypoint-period", type=float, help="seconds between waypoints (default 0.5)")
+    p.add_argument("--record-cameras", action="store_true", help="record the raw camera clouds too (~1 MB each)")
+    p.add_argument("--attach", action="store_true", help="use the `toolgen launch sim` graph running on "
+                   "ROS_DOMAIN_ID instead of starting one")  # fmt: skip
+    p.add_argument("--out", required=True, help="run folder: summary.json, plan.json, episode.gif, recording/")
+    p.set_defaults(func=_cmd_run_task)
 
     p = commands.add_parser("demo", help="run the most complete pipeline that exists (what `make demo` runs)")
     p.add_argument("--out", default="out/demo", help="folder for the demo's files")

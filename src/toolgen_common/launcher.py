@@ -61,14 +61,19 @@ BUILTIN_GRAPHS: dict[str, tuple[NodeSpec, ...]] = {
     "planner_executor": (NodeSpec("planner", "toolgen_planner.node"), NodeSpec("executor", "toolgen_executor.node")),
     "sim_bridge": (NodeSpec("sim_bridge", "toolgen_sim_bridge.node"),),
     # The whole graph on the simulator: everyone on the bridge's /clock; perception reads the bridge's rig.
+    # Four nodes share the CPU with the simulator: cameras at 1 Hz, a fusion every 2 s, one torch thread.
     "sim": (
-        NodeSpec("sim_bridge", "toolgen_sim_bridge.node", ("--ros-args", "-p", "rig_out:={run_dir}/rig.yaml")),
+        NodeSpec(
+            "sim_bridge",
+            "toolgen_sim_bridge.node",
+            ("--ros-args", "-p", "rig_out:={run_dir}/rig.yaml", "-p", "camera_rate_hz:=1.0"),
+        ),  # fmt: skip
         NodeSpec(
             "perception",
             "toolgen_perception.node",
-            ("--ros-args", "-p", "rig:={run_dir}/rig.yaml", "-p", "use_sim_time:=true"),
+            ("--ros-args", "-p", "rig:={run_dir}/rig.yaml", "-p", "use_sim_time:=true", "-p", "fuse_rate_hz:=0.5"),
         ),
-        NodeSpec("planner", "toolgen_planner.node", ("--ros-args", "-p", "use_sim_time:=true")),
+        NodeSpec("planner", "toolgen_planner.node", ("--ros-args", "-p", "use_sim_time:=true", "-p", "threads:=1")),
         NodeSpec("executor", "toolgen_executor.node", ("--ros-args", "-p", "use_sim_time:=true")),
     ),
 }

@@ -68,7 +68,8 @@ class IKConfig:
 
 @dataclass(frozen=True)
 class WorkspaceBox:
-    """Axis-aligned box [m] in the robot base frame that the tool origin must stay in."""
+    """Axis-aligned box [m] in the robot base frame that the tool origin and the flange must stay in (its
+    minimum z is the table top)."""
 
     minimum: tuple[float, float, float] = (0.15, -0.6, 0.0)
     maximum: tuple[float, float, float] = (0.85, 0.6, 0.8)

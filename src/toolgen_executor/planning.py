@@ -132,10 +132,11 @@ class TrajectoryPlanner:
         timings["smoothing_s"] = time.perf_counter() - start
 
         start = time.perf_counter()
-        positions = self.tool_positions(trajectory.q, tool_in_flange)
+        flanges = self.kinematics.fk(trajectory.q)
+        positions = (flanges @ tool_in_flange)[:, :3, 3]
         report = check_samples(
             trajectory.q, trajectory.dq, trajectory.ddq, trajectory.jerk, positions, self.config.workspace,
-            limit_scale=smoothing.limit_scale,
+            limit_scale=smoothing.limit_scale, flange_positions=flanges[:, :3, 3],
         )  # fmt: skip
         timings["checks_s"] = time.perf_counter() - start
         if report.first_violation:

@@ -57,22 +57,38 @@ def workspace_ratio(positions: np.ndarray, box: WorkspaceBox) -> np.ndarray:
 
 
 def check_samples(
-    q, dq, ddq, jerk, tool_positions, box: WorkspaceBox, limit_scale: float = 1.0, tolerance: float = 1e-6
+    q,
+    dq,
+    ddq,
+    jerk,
+    tool_positions,
+    box: WorkspaceBox,
+    limit_scale: float = 1.0,
+    tolerance: float = 1e-6,
+    flange_positions=None,
 ) -> LimitReport:
     """Check every sample against Franka's limits (velocity/acceleration/jerk scaled by `limit_scale`)
-    and the workspace box; ratios above 1 + tolerance are violations."""
+    and the workspace box, which holds the tool origin and (when given) the flange: a tool turned over
+    would put the flange under the table; ratios above 1 + tolerance are violations."""
+    tool_ratio = workspace_ratio(tool_positions, box)
+    flange_ratio = np.zeros_like(tool_ratio) if flange_positions is None else workspace_ratio(flange_positions, box)
     ratios = {
         "joint_position": joint_position_ratio(q),
         "velocity": derivative_ratio(dq, DQ_MAX * limit_scale),
         "acceleration": derivative_ratio(ddq, DDQ_MAX * limit_scale),
         "jerk": derivative_ratio(jerk, DDDQ_MAX * limit_scale),
-        "workspace": workspace_ratio(tool_positions, box),
+        "workspace": np.maximum(tool_ratio, flange_ratio),
     }
     first = None
     for name, r in ratios.items():
         bad = np.flatnonzero(r > 1 + tolerance)
         if bad.size and first is None:
             first = f"{name} limit exceeded at sample {int(bad[0])} (ratio {r[bad[0]]:.3f})"
+            if name == "workspace":
+                k = int(bad[0])
+                which, where = ("flange", flange_positions[k]) if flange_ratio[k] > tool_ratio[k] else (
+                    "tool origin", tool_positions[k])  # fmt: skip
+                first += f": the {which} at {np.round(where, 3).tolist()} m leaves the box {box.minimum}..{box.maximum}"
     return LimitReport(**{k: float(v.max()) for k, v in ratios.items()}, first_violation=first)
 
 

@@ -29,6 +29,7 @@ class FusionConfig:
     cluster_eps_m: float = 0.008  # DBSCAN neighbourhood of the object clustering
     cluster_min_points: int = 10
     dough_search_radius_m: float = 0.12  # the dough is the biggest cluster this close to rig.dough_position
+    resting_height_m: float = 0.01  # ... among those reaching this close to the table (a held tool does not)
     fill_axis: str = "z"  # cross-sections along z are filled from the table up (the dough lies on it)
     sample_points: int = 0  # > 0: also return a fixed-size random sample of the dough for the planner
     seed: int = 0
@@ -54,6 +55,7 @@ class FusionConfig:
         check_range("cluster_eps_m", self.cluster_eps_m, 0.0, 0.2, low_inclusive=False)
         check_range("cluster_min_points", self.cluster_min_points, 1, integer=True)
         check_range("dough_search_radius_m", self.dough_search_radius_m, 0.0, 2.0, low_inclusive=False)
+        check_range("resting_height_m", self.resting_height_m, 0.0, 1.0)
         check_choice("fill_axis", self.fill_axis, FILL_AXES)
         check_range("sample_points", self.sample_points, 0, integer=True)
         check_range("seed", self.seed, 0, integer=True)

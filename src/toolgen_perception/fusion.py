@@ -284,7 +284,7 @@ class PerceptionPipeline:
 
         start = time.perf_counter()
         labels = np.asarray(_pcd(objects).cluster_dbscan(cfg.cluster_eps_m, cfg.cluster_min_points))
-        dough_label, tool_label = self._pick_clusters(objects, labels)
+        dough_label, tool_label = self._pick_clusters(objects, labels, height[height > cfg.above_table_m])
         surface = objects[labels == dough_label]
         tool = objects[labels == tool_label] if tool_label is not None else np.zeros((0, 3))
         timings["segment_s"] = time.perf_counter() - start
@@ -310,7 +310,10 @@ class PerceptionPipeline:
             icp_fitness={names[k]: fitness[k] for k in kept[1:]}, timings=timings,
         )  # fmt: skip
 
-    def _pick_clusters(self, objects: np.ndarray, labels: np.ndarray):
+    def _pick_clusters(self, objects: np.ndarray, labels: np.ndarray, heights: np.ndarray):
+        """The dough: the biggest cluster near the expected position that rests on the table (when one does: a
+        tool held above the table does not; a tool pressing into the dough joins its cluster); the tool: the
+        biggest other cluster."""
         ids = [i for i in np.unique(labels) if i >= 0]
         if not ids:
             raise PerceptionError("no object clusters above the table")
@@ -325,7 +328,8 @@ class PerceptionPipeline:
                 f"no cluster within {self.config.dough_search_radius_m} m of the expected dough position "
                 f"{self.rig.dough_position.tolist()}"
             )
-        dough = max(near, key=sizes.get)
+        resting = [i for i in near if heights[labels == i].min() <= self.config.resting_height_m]
+        dough = max(resting or near, key=sizes.get)
         others = [i for i in ids if i != dough]
         return dough, (max(others, key=sizes.get) if others else None)
 

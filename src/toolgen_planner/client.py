@@ -32,6 +32,7 @@ class PlanRequestSpec:
     lambda_regularisation: float = 0.0
     return_generated_clouds: bool = False
     goal_frame_id: str | None = None  # None: same as frame_id
+    tool_pose_hint: np.ndarray | None = None  # (4, 4) the held tool's pose in frame_id
 
 
 def build_request(spec: PlanRequestSpec):
@@ -48,6 +49,11 @@ def build_request(spec: PlanRequestSpec):
     request.lambda_collision = spec.lambda_collision
     request.lambda_regularisation = spec.lambda_regularisation
     request.return_generated_clouds = spec.return_generated_clouds
+    if spec.tool_pose_hint is not None:
+        from toolgen_common.ros_conversions import matrix_to_pose
+
+        request.tool_pose_hint.header.frame_id = spec.frame_id
+        request.tool_pose_hint.pose = matrix_to_pose(np.asarray(spec.tool_pose_hint, dtype=np.float64))
     return request
 
 

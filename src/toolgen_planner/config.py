@@ -25,6 +25,16 @@ class PoseOptConfig:
     lambda_regularisation: float = 0.1
     seed: int = 0
     max_dough_points: int = 1000  # the collision term uses a random subset of the dough this large
+    max_tool_points: int = 1000  # a denser tool cloud (a fused camera view) is thinned to a random subset this large
+    # With a rotation hint (the held tool's current pose), reset poses fitting within this of the best (a
+    # symmetric tool's twins, or a rolling pin turned about its axis) go to the one closest in rotation to the
+    # hint, so the grasp stays feasible. A fused camera cloud covers a pin unevenly: turning it upright cost
+    # 0.8-3.3 mm of J_reset (e.g. 4.7 -> 8.0 mm) in six perceived roll scenes where the best fit held it upside
+    # down, its flange under the table.
+    reset_tie_m: float = 0.005
+    hint_weight_m: float = 0.01  # pull towards the hint's rotation while sliding along such a valley [m / (1 - cos)]
+    hint_slide_iters: int = 200
+    hint_slide_lr: float = 3e-2
     init_translation_range_m: float = 0.1
     # paper-faithful optimiser
     paper_reset_iters: int = 1000
@@ -53,6 +63,11 @@ class PoseOptConfig:
         check_range("lambda_regularisation", self.lambda_regularisation, 0.0)
         check_range("seed", self.seed, 0, integer=True)
         check_range("max_dough_points", self.max_dough_points, 1, integer=True)
+        check_range("max_tool_points", self.max_tool_points, 1, integer=True)
+        check_range("reset_tie_m", self.reset_tie_m, 0.0, 1.0)
+        check_range("hint_weight_m", self.hint_weight_m, 0.0, 1.0)
+        check_range("hint_slide_iters", self.hint_slide_iters, 0, 100000, integer=True)
+        check_range("hint_slide_lr", self.hint_slide_lr, 0.0, 1.0, low_inclusive=False)
         check_range("init_translation_range_m", self.init_translation_range_m, 0.0, 10.0)
 
 

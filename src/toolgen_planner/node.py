@@ -38,7 +38,7 @@ from toolgen_common.points import (
     MissingFieldError,
     NonFiniteCloudError,
 )
-from toolgen_common.ros_conversions import matrix_to_pose
+from toolgen_common.ros_conversions import matrix_to_pose, pose_to_matrix
 
 Response = PlanToolTrajectory.Response
 
@@ -73,6 +73,7 @@ class PlanInputs:
     seed: int
     lambda_collision: float
     lambda_regularisation: float
+    tool_pose_hint: np.ndarray | None = None  # (4, 4) the held tool's pose in the dough frame
 
 
 MAX_RESET_INITS = 1000  # num_reset_inits above this is refused (0 = the default)
@@ -131,6 +132,19 @@ def parse_plan_request(request: PlanToolTrajectory.Request) -> PlanInputs:
             raise PlanRequestError(
                 Response.INVALID_OPTION, f"{name} must be 0 (default) to {MAX_LAMBDA:g}, got {value}"
             )
+    hint = None
+    if request.tool_pose_hint.header.frame_id:
+        if request.tool_pose_hint.header.frame_id != request.observation.header.frame_id:
+            raise PlanRequestError(Response.FRAME_MISMATCH, f"tool_pose_hint is in frame "
+                                   f"{shown(request.tool_pose_hint.header.frame_id)}, not the observation's "
+                                   f"{shown(request.observation.header.frame_id)}")  # fmt: skip
+        if request.candidate_tools:
+            raise PlanRequestError(Response.INVALID_OPTION, "tool_pose_hint is for request.tool; it cannot apply "
+                                   "to candidate_tools")  # fmt: skip
+        try:
+            hint = pose_to_matrix(request.tool_pose_hint.pose, "tool_pose_hint")
+        except ValueError as exc:
+            raise PlanRequestError(Response.INVALID_OPTION, str(exc)) from exc
     return PlanInputs(
         frame_id=request.observation.header.frame_id,
         observation=observation,
@@ -141,6 +155,7 @@ def parse_plan_request(request: PlanToolTrajectory.Request) -> PlanInputs:
         seed=int(request.seed),
         lambda_collision=float(request.lambda_collision),
         lambda_regularisation=float(request.lambda_regularisation),
+        tool_pose_hint=hint,
     )
 
 
@@ -203,7 +218,7 @@ class PlannerNode(Node):
             plan = self._model().plan(
                 inputs.observation, inputs.goal, inputs.tools, task=inputs.task, seed=inputs.seed,
                 num_reset_inits=inputs.num_reset_inits, lambda_collision=inputs.lambda_collision,
-                lambda_regularisation=inputs.lambda_regularisation,
+                lambda_regularisation=inputs.lambda_regularisation, tool_pose_hint=inputs.tool_pose_hint,
             )  # fmt: skip
             fill_response(response, plan, inputs, request)
         except PlanRequestError as exc:

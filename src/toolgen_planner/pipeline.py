@@ -93,8 +93,11 @@ class ToolGenPlanner:
         num_reset_inits: int = 0,
         lambda_collision: float = 0.0,
         lambda_regularisation: float = 0.0,
+        tool_pose_hint=None,
     ) -> Plan:
         """See the module docstring. 0 for seed, num_reset_inits and the lambdas means the configured default.
+        `tool_pose_hint` (4, 4): the held tool's pose in the dough frame (one tool only); of reset poses that fit
+        equally well, the one closest to its rotation is taken (PoseOptConfig.reset_tie_m).
         `task` is not an input of the networks (one model serves every task; the dough and goal show which):
         it is reported with the plan."""
         config, net, model = self.config, self.net, self.net.config
@@ -147,7 +150,10 @@ class ToolGenPlanner:
                              fast_points=config.rank_points, fast_refine_iters=0, fast_final_iters=0)  # fmt: skip
             fits = [align_reset(tool, observation, samples_m[k], coarse).fit_cost for k in range(K)]
             best = int(np.argmin(fits))
-        reset = align_reset(tool, observation, samples_m[best], pose_config)
+        hint = None if tool_pose_hint is None else np.asarray(tool_pose_hint, dtype=np.float64)[:3, :3]
+        if hint is not None and len(tools) > 1:
+            raise ValueError("tool_pose_hint applies to a single tool, not to candidates")
+        reset = align_reset(tool, observation, samples_m[best], pose_config, rotation_hint=hint)
         lap("reset_align_s")
 
         with torch.no_grad():

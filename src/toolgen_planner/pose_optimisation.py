@@ -138,6 +138,13 @@ def validate_inputs(tool, observation, generated, horizon: int):
     return _as_tensor(tool), _as_tensor(observation), _as_tensor(generated)
 
 
+def _rotation_hint(R) -> torch.Tensor:
+    R = np.asarray(R, dtype=np.float64)
+    if R.shape != (3, 3) or not np.isfinite(R).all() or not np.allclose(R.T @ R, np.eye(3), atol=1e-3):
+        raise ValueError(f"rotation_hint must be a (3, 3) rotation matrix, got {R.tolist()}")
+    return torch.as_tensor(R, dtype=DTYPE)
+
+
 def _subsample(points: torch.Tensor, n: int, gen: torch.Generator) -> torch.Tensor:
     if points.shape[-2] <= n:
         return points
@@ -172,13 +179,18 @@ def _principal_axis_starts(tool: ToolCloud, generated0):
 
 
 # ------------------------------------------------------------------ reset stage
-def _adam_reset(q, t, tool, generated0, dough, config, iters, lr):
-    """Projected Adam on (quaternion, translation) for a batch of starts; returns final q, t, cost."""
+def _adam_reset(q, t, tool, generated0, dough, config, iters, lr, hint=None):
+    """Projected Adam on (quaternion, translation) for a batch of starts; returns final q, t, cost (J_reset).
+    With `hint` (3, 3), hint_weight_m * (1 - cos angle to it) joins the objective (`_slide_towards_hint`)."""
     q, t = q.clone().requires_grad_(True), t.clone().requires_grad_(True)
     opt = torch.optim.Adam([q, t], lr=lr)
     for _ in range(iters):
         opt.zero_grad()
-        cost = reset_cost(geo.quat_to_matrix(q), t, tool, generated0, dough, config.lambda_collision)
+        R = geo.quat_to_matrix(q)
+        cost = reset_cost(R, t, tool, generated0, dough, config.lambda_collision)
+        if hint is not None:
+            cos = ((hint.T[None] @ R).diagonal(dim1=1, dim2=2).sum(-1) - 1) / 2
+            cost = cost + config.hint_weight_m * (1 - cos)
         cost.sum().backward()
         opt.step()
         with torch.no_grad():
@@ -202,20 +214,63 @@ def _icp_reset(R, t, tool: ToolCloud, generated0, iters):
     return R, t
 
 
-def _optimise_reset(tool, dough, generated0, config, gen):
+def _rotation_angles(R: torch.Tensor, hint: torch.Tensor) -> torch.Tensor:
+    """(K,) angles [rad] between rotations R (K, 3, 3) and `hint` (3, 3)."""
+    cos = ((hint.T[None] @ R).diagonal(dim1=1, dim2=2).sum(-1) - 1) / 2
+    return torch.arccos(cos.clamp(-1.0, 1.0))
+
+
+def _pick_reset(R: torch.Tensor, cost: torch.Tensor, hint, tie_m: float) -> int:
+    """The lowest cost; with a hint, the closest rotation among those within `tie_m` of it."""
+    if hint is None:
+        return int(cost.argmin())
+    tied = torch.nonzero(cost <= cost.min() + tie_m).flatten()
+    return int(tied[_rotation_angles(R[tied], hint).argmin()])
+
+
+def _hint_start(tool: ToolCloud, generated0, hint):
+    """The hint's rotation, centroid on centroid."""
+    return geo.matrix_to_quat(hint[None]), (generated0.mean(0) - hint @ tool.points.mean(0))[None]
+
+
+def _slide_towards_hint(q, t, cost, tool, generated0, dough, config, hint):
+    """A symmetric tool fits equally well along a valley of poses (a rolling pin turned about its axis): slide
+    the best pose along it towards the hint's rotation, polish it without the pull; kept if J_reset rises by
+    at most reset_tie_m."""
+    q_s, t_s, _ = _adam_reset(q, t, tool, generated0, dough, config, config.hint_slide_iters,
+                              config.hint_slide_lr, hint)  # fmt: skip
+    q_s, t_s, cost_s = _adam_reset(q_s, t_s, tool, generated0, dough, config, config.fast_final_iters,
+                                   config.fast_final_lr)  # fmt: skip
+    return (q_s, t_s) if float(cost_s[0]) <= float(cost[0]) + config.reset_tie_m else (q, t)
+
+
+def _optimise_reset(tool, dough, generated0, config, gen, hint=None):
+    """T_0 (R, p) minimising J_reset; `hint` (3, 3): the held tool's rotation, which breaks ties (`_pick_reset`)."""
     if config.method == "paper":
         q, t = _random_starts(config.num_reset_inits, tool, generated0, config, gen)
+        if hint is not None:
+            q, t = (torch.cat(pair) for pair in zip(_hint_start(tool, generated0, hint), (q, t), strict=True))
         q, t, cost = _adam_reset(q, t, tool, generated0, dough, config, config.paper_reset_iters, config.paper_reset_lr)
-        best = int(cost.argmin())
-        return geo.quat_to_matrix(q[best]), t[best]
+        best = _pick_reset(geo.quat_to_matrix(q), cost.detach(), hint, config.reset_tie_m)
+        q, t = q[best : best + 1], t[best : best + 1]
+        if hint is not None:
+            q, t = _slide_towards_hint(q, t, cost[best : best + 1], tool, generated0, dough, config, hint)
+        return geo.quat_to_matrix(q[0]), t[0]
 
     n = max(config.num_reset_inits, config.fast_min_inits)
     q, t = _random_starts(n, tool, generated0, config, gen)
     q_pca, t_pca = _principal_axis_starts(tool, generated0)
     q, t = torch.cat([q_pca, q]), torch.cat([t_pca, t])
+    if hint is not None:
+        q, t = (torch.cat(pair) for pair in zip(_hint_start(tool, generated0, hint), (q, t), strict=True))
     gen_s, dough_s = _subsample(generated0, config.fast_points, gen), _subsample(dough, config.fast_points, gen)
     R, t = _icp_reset(geo.quat_to_matrix(q), t, tool, gen_s, config.fast_icp_iters)
-    keep = reset_cost(R, t, tool, gen_s, dough_s, config.lambda_collision).argsort()[: config.fast_keep]
+    order = reset_cost(R, t, tool, gen_s, dough_s, config.lambda_collision).argsort()
+    keep = order[: config.fast_keep]
+    if hint is not None:  # also refine the best start within 90 degrees of the hint: a symmetric twin's rival
+        near = order[_rotation_angles(R[order], hint) < torch.pi / 2]
+        if len(near) and near[0] not in keep:
+            keep = torch.cat([keep, near[:1]])
     # The collision term moves the pose only slightly off the alignment optimum: a short full-objective
     # refinement of the best starts, on clouds of `fast_refine_points`.
     gen_r, dough_r = (_subsample(x, config.fast_refine_points, gen) for x in (generated0, dough))
@@ -230,10 +285,12 @@ def _optimise_reset(tool, dough, generated0, config, gen):
         config.fast_refine_lr,
     )
     cost = reset_cost(geo.quat_to_matrix(q), t, tool, generated0, dough, config.lambda_collision)
-    best = cost.argmin()[None]
-    q, t, _ = _adam_reset(
+    best = torch.tensor([_pick_reset(geo.quat_to_matrix(q).detach(), cost.detach(), hint, config.reset_tie_m)])
+    q, t, cost = _adam_reset(
         q[best], t[best], tool, generated0, dough, config, config.fast_final_iters, config.fast_final_lr
     )
+    if hint is not None:
+        q, t = _slide_towards_hint(q, t, cost, tool, generated0, dough, config, hint)
     return geo.quat_to_matrix(q[0]), t[0]
 
 
@@ -356,16 +413,21 @@ class ResetAlignment:
     seconds: float
 
 
-def align_reset(tool, observation, generated0, config: PoseOptConfig | None = None, **overrides) -> ResetAlignment:
-    """The reset stage of Alg. 1 alone: T_0 of the real tool (N, 3) against one generated cloud (M, 3)."""
+def align_reset(
+    tool, observation, generated0, config: PoseOptConfig | None = None, rotation_hint=None, **overrides
+) -> ResetAlignment:
+    """The reset stage of Alg. 1 alone: T_0 of the real tool (N, 3) against one generated cloud (M, 3).
+    `rotation_hint` (3, 3): the held tool's current rotation (dough frame), which breaks ties between equally
+    good poses (see PoseOptConfig.reset_tie_m)."""
     config = replace(config or PoseOptConfig(), **overrides)
     tool, dough, generated = validate_inputs(tool, observation, np.asarray(generated0)[None], 0)
     gen = torch.Generator().manual_seed(config.seed)
     dough = _subsample(dough, config.max_dough_points, gen)
-    tool = ToolCloud(tool)
+    tool = ToolCloud(_subsample(tool, config.max_tool_points, gen))
+    hint = None if rotation_hint is None else _rotation_hint(rotation_hint)
     start = time.perf_counter()
     with torch.inference_mode(False):
-        R0, p0 = _optimise_reset(tool, dough, generated[0], config, gen)
+        R0, p0 = _optimise_reset(tool, dough, generated[0], config, gen, hint)
         with torch.no_grad():
             cost = float(reset_cost(R0[None], p0[None], tool, generated[0], dough, config.lambda_collision)[0])
             fit = float(tool.one_way_cd(generated[0][None], R0[None], p0[None])[0])
@@ -383,7 +445,7 @@ def align_tool(
     tool, dough, generated = validate_inputs(tool, observation, generated, config.horizon)
     gen = torch.Generator().manual_seed(config.seed)
     dough = _subsample(dough, config.max_dough_points, gen)
-    tool = ToolCloud(tool)
+    tool = ToolCloud(_subsample(tool, config.max_tool_points, gen))
     timings = {}
     with torch.inference_mode(False):
         start = time.perf_counter()

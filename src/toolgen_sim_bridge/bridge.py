@@ -4,12 +4,15 @@ Frames: `panda_link0` (the robot base, z up) and the simulator's world (z up, ta
 translation only: the world's origin sits at `world_in_base` (the table, and the cameras on it, stay put;
 the dough frame, its centroid projected onto the table, lands where each sampled dough settles). The tool
 is rigidly attached to the flange by the grasp `tool_in_flange`; its pose is FK(q) @ tool_in_flange. The
-tool starts where the arm holds it at `q_start` (the arm parks it: the task's own parked pose is not used);
-`random_initial_pose` draws the start configuration around `q_start`.
+tool starts where the arm holds it at `q_start` (the arm parks it: the task's own parked pose is not used):
+beside the dough, 20 cm up, where the three cameras see it; `random_initial_pose` draws the start
+configuration around `q_start` among those that keep the whole tool in view, above the table and clear of
+the dough.
 
-Time: `advance(dt)` moves the arm (robot time); every `mpm_period_s` the simulator's tool follows the arm's
-tool pose with at most `max_steps_per_period` env steps within the per-step motion limits (the evaluation
-protocol's K = 5 steps per 0.5 s waypoint at the default 0.1 s). While neither the simulator's tool nor
+Time: `advance(dt)` moves the arm (robot time, which runs on across resets: a clock never goes back); every
+`mpm_period_s` the simulator's tool follows the arm's tool pose with at most `max_steps_per_period` env
+steps within the per-step motion limits (the evaluation protocol's K = 5 steps per 0.5 s waypoint at the
+default 0.1 s). While neither the simulator's tool nor
 the arm's is within `contact_margin_m` of the dough's bounding box, the tool is moved there at once.
 """
 
@@ -20,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from toolgen_common import HORIZON
-from toolgen_common.panda import Q_MAX, Q_MIN, Q_READY, PandaModel
+from toolgen_common.panda import Q_MAX, Q_MIN, PandaModel
 from toolgen_common.poses import pose_matrix, pose_vectors
 from toolgen_common.validation import check_range
 from toolgen_sim_bridge.arm import ArmConfig, SimulatedPanda
@@ -38,17 +41,33 @@ class BridgeConfig:
     world_in_base: tuple[float, float, float] = (0.45, 0.0, 0.0)  # the simulator's origin in panda_link0 [m]
     # grasp: the tool frame in the flange (position + quaternion): 15 cm out, tool z up while the flange z points down
     tool_in_flange: tuple[float, ...] = (0.0, 0.0, 0.15, 1.0, 0.0, 0.0, 0.0)
-    q_start: tuple[float, ...] = tuple(Q_READY)
+    # The tool frame 12 cm beside the dough's centre (towards the robot), 20 cm up, turned 90 deg about z
+    # (IK of that pose): every camera sees the tool, and the dough is not hidden behind it.
+    q_start: tuple[float, ...] = (0.5827, -0.6888, -0.6248, -2.8331, -0.4735, 2.1883, -1.2077)
     random_start_rad: float = 0.3  # random_initial_pose: each joint of q_start moved by up to this
+    # Where a (random) start may put the tool: inside the cameras' box above the table, clear of the dough.
+    start_box_m: tuple[tuple[float, ...], tuple[float, ...]] = ((-0.4, -0.4, 0.05), (0.4, 0.4, 0.6))
+    start_clearance_m: float = 0.05  # from the dough's bounding box
     arm: ArmConfig = field(default_factory=ArmConfig)
     cameras: CameraRigConfig = field(default_factory=CameraRigConfig)
 
     def __post_init__(self):
         check_range("mpm_period_s", self.mpm_period_s, 0.0, 10.0, low_inclusive=False)
+        check_range("start_clearance_m", self.start_clearance_m, 0.0, 1.0)
         check_range("max_steps_per_period", self.max_steps_per_period, 1, 1000, integer=True)
         check_range("contact_margin_m", self.contact_margin_m, 0.0, 1.0)
         check_range("random_start_rad", self.random_start_rad, 0.0, 1.0)
         pose_matrix(self.tool_in_flange[:3], self.tool_in_flange[3:])  # raises on a bad grasp
+
+
+@dataclass(frozen=True)
+class ToolMesh:
+    """A user's tool mesh for a reset (the import options of `toolgen sim rollout --tool-mesh`)."""
+
+    path: str
+    scale: float | None = None  # multiplies the file's coordinates (0.001 for millimetres)
+    longest_side_m: float | None = None  # or: scale to this longest side
+    friction: float = 0.0
 
 
 @dataclass
@@ -59,6 +78,7 @@ class EpisodeState:
     start_particles: np.ndarray  # (N, 3) after the reset: s_0 of the score
     world_in_base: np.ndarray  # (4, 4), a translation
     particle_radius_m: float  # for the cameras: spheres of about the particles' spacing
+    start_s: float  # robot time of the reset [s]
     diverged: str = ""  # why the simulation stopped, if it did
     mpm_steps: int = 0
     lag_m: float = 0.0  # worst distance of the simulator's tool origin behind the arm's after an update
@@ -77,37 +97,66 @@ class SimBridgeCore:
 
     # ---- episode --------------------------------------------------------------------------------
     def reset(self, task: str, goal_seed: int = 0, tool_name: str | None = None, random_initial_pose: bool = False,
-              library=None) -> EpisodeState:  # fmt: skip
-        """Sample the task's goal configuration, settle the dough, put the arm at its start holding the tool."""
+              library=None, mesh: ToolMesh | None = None) -> EpisodeState:  # fmt: skip
+        """Sample the task's goal configuration, settle the dough, put the arm at its start holding the tool (a
+        library tool by name, the task's training tool by default, or a user's `mesh`)."""
         from toolgen_sim_bridge.demo_generation import worker_sim
         from toolgen_sim_bridge.library import load_library_tool
-        from toolgen_sim_bridge.rollout import simulate
+        from toolgen_sim_bridge.rollout import load_tool, simulate
         from toolgen_sim_bridge.tasks import sample_task, scripted_actions
 
         sim, sim_config = worker_sim(self.config.profile, task, self.threads)
         instance = sample_task(task, goal_seed, sim_config.n_particles)
-        tool = load_library_tool(tool_name or instance.tool_name, sim_config.sdf_resolution, library=library)
+        if mesh is not None:
+            tool = load_tool(mesh_path=mesh.path, scale=mesh.scale, longest_side_m=mesh.longest_side_m,
+                             friction=mesh.friction, resolution=sim_config.sdf_resolution)  # fmt: skip
+        else:
+            tool = load_library_tool(tool_name or instance.tool_name, sim_config.sdf_resolution, library=library)
         self.sim, self.episode = sim, None  # from here on the previous scene is gone
         if instance.goal is not None:
             goal = instance.goal
         else:  # scoops: where the scripted skill with the training tool takes the dough (as the evaluation)
             training = load_library_tool(instance.tool_name, resolution=sim_config.sdf_resolution)
             goal = simulate(self.sim, instance, training, scripted_actions(instance, HORIZON))[0][-1]
-        q0 = np.asarray(self.config.q_start, dtype=np.float64)
-        if random_initial_pose:
-            rng = np.random.default_rng([goal_seed, 1])
-            q0 = np.clip(q0 + rng.uniform(-1, 1, 7) * self.config.random_start_rad, Q_MIN, Q_MAX)
-        self.arm = SimulatedPanda(q0, self.config.arm)
         self.tool = tool
         settle(self.sim, instance, tool)
         particles = self.sim.particles()[0]
         world_in_base = np.eye(4)
         world_in_base[:3, 3] = self.config.world_in_base
+        q0 = self._start_configuration(particles, world_in_base, goal_seed if random_initial_pose else None)
+        self.arm = SimulatedPanda(q0, self.config.arm)
         radius = 0.6 * (instance.volume_m3 / len(particles)) ** (1 / 3)
-        self.episode = EpisodeState(task, tool.name, np.asarray(goal), particles.copy(), world_in_base, radius)
+        self.episode = EpisodeState(task, tool.name, np.asarray(goal), particles.copy(), world_in_base, radius,
+                                    start_s=self.time_s)  # fmt: skip
         self.sim.teleport_tools(np.concatenate(pose_vectors(self.arm_tool_world())))
-        self.time_s, self._since_update = 0.0, 0.0
+        self._since_update = 0.0
         return self.episode
+
+    def _start_configuration(self, particles: np.ndarray, world_in_base: np.ndarray, seed: int | None) -> np.ndarray:
+        """q_start, or (seed given) a seeded draw around it whose tool is inside `start_box_m` and clear of the
+        dough (rejection sampling; q_start itself must qualify)."""
+        q_start = np.asarray(self.config.q_start, dtype=np.float64)
+        box_lo, box_hi = (np.asarray(b) for b in self.config.start_box_m)
+        dough_lo = particles.min(axis=0) - self.config.start_clearance_m
+        dough_hi = particles.max(axis=0) + self.config.start_clearance_m
+        to_world = np.linalg.inv(world_in_base)
+
+        def acceptable(q):
+            T = to_world @ self.model.fk(q) @ self.grasp
+            points = self.tool.points @ T[:3, :3].T + T[:3, 3]
+            inside = np.all((points >= box_lo) & (points <= box_hi))
+            return inside and not np.all((points >= dough_lo) & (points <= dough_hi), axis=1).any()
+
+        if not acceptable(q_start):
+            raise ValueError(f"{self.tool.name} held at q_start leaves the start box or touches the dough's box")
+        if seed is None:
+            return q_start
+        rng = np.random.default_rng([seed, 1])
+        for _ in range(200):
+            q = q_start + rng.uniform(-1, 1, 7) * self.config.random_start_rad
+            if np.all((q >= Q_MIN) & (q <= Q_MAX)) and acceptable(q):
+                return q
+        raise ValueError(f"no random start for {self.tool.name} in 200 draws: lower random_start_rad")
 
     # ---- poses ----------------------------------------------------------------------------------
     def arm_tool_world(self) -> np.ndarray:
@@ -151,6 +200,15 @@ class SimBridgeCore:
         lag = float(np.linalg.norm(self.sim.tool_poses()[0][:3] - target[:3]))
         self.episode.lag_m = max(self.episode.lag_m, lag)
 
+    def inject_divergence(self) -> None:
+        """Fault injection: kick the dough past the simulator's speed limit and step, so it diverges the way a
+        real blow-up does (reported in `episode.diverged`; the arm keeps following commands)."""
+        self.sim.kick_particles([0.0, 0.0, 2.0 * self.sim.config.max_particle_speed_m_s])
+        try:
+            self.sim.step(np.zeros((1, 6)))
+        except SimulationDivergedError as exc:
+            self.episode.diverged = str(exc)
+
     def _touches(self, pose: np.ndarray, box: tuple[np.ndarray, np.ndarray]) -> bool:
         """Whether the tool at `pose` (7,) has a surface point inside `box` (lo, hi)."""
         lo, hi = box
@@ -187,6 +245,7 @@ class BridgeNodeConfig:
     cloud_noise_m: float = 0.0  # fault: extra Gaussian noise on every cloud point [m]
     stall_joint_states: bool = False  # fault: joint_states stop (the arm keeps following commands)
     slow_down_s: float = 0.0  # fault: extra wall seconds per simulator update (a slower simulator)
+    diverge: bool = False  # fault: the simulation diverges (a kick past its speed limit) at the next tick
 
     def __post_init__(self):
         check_range("control_rate_hz", self.control_rate_hz, 1.0, 10000.0)
@@ -211,6 +270,10 @@ def rig_description(config: BridgeConfig, base_frame: str = "panda_link0") -> di
     return {
         "base_frame": base_frame,
         "cameras": cameras,
-        "workspace": {"min": (origin + [-0.3, -0.3, -0.02]).tolist(), "max": (origin + [0.3, 0.3, 0.3]).tolist()},
+        # The cameras' box: the start box (a held tool) down to just under the table.
+        "workspace": {
+            "min": (origin + [*config.start_box_m[0][:2], -0.02]).tolist(),
+            "max": (origin + config.start_box_m[1]).tolist(),
+        },  # fmt: skip
         "dough_position": origin.tolist(),
     }

@@ -165,6 +165,13 @@ class DoughSim:
         poses[:, 3:] /= norms
         self._pose = poses
 
+    def kick_particles(self, velocity_m_s: np.ndarray) -> None:
+        """Add a (3,) velocity [m/s] to every particle (fault injection: beyond max_particle_speed_m_s the next
+        step raises SimulationDivergedError, as a diverging simulation does)."""
+        v = self.solver.v.to_numpy()
+        v[:, self.frame] += np.asarray(velocity_m_s, dtype=np.float32)
+        self.solver.v.from_numpy(v)
+
     def particles(self) -> np.ndarray:
         """(B, N, 3) current particle positions [m]."""
         return self.solver.x.to_numpy()[:, self.frame]

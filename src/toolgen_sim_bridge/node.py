@@ -7,12 +7,13 @@ follows `joint_command` (sensor_msgs/JointState, as the executor streams it: a c
 stamp is due on the simulated clock). It never runs faster than `max_real_time_factor`; a slow simulator
 slows the clock instead (the real-time factor is reported by `/sim_bridge/get_score`).
 
-Services: `/sim_bridge/reset_scene` (toolgen_interfaces/ResetScene: task, goal seed, tool, random start;
-publishes the goal cloud latched on `/goal_cloud`, frame `dough`) and `/sim_bridge/get_score`
-(toolgen_interfaces/GetScore). Until the first reset the clock stands still and nothing is published.
+Services: `/sim_bridge/reset_scene` (toolgen_interfaces/ResetScene: task, goal seed, tool by name or mesh
+file, random start; publishes the goal cloud latched on `/goal_cloud`, frame `dough`) and
+`/sim_bridge/get_score` (toolgen_interfaces/GetScore). Until the first reset the clock stands still and
+nothing is published; after it, simulated time runs on across resets.
 The rig file the perception node needs is written to `rig_out` (parameter; default: none written).
 Parameters: the fields of `BridgeNodeConfig` (streams, faults: drop_camera, cloud_noise_m,
-stall_joint_states, slow_down_s) and of `BridgeConfig` (profile, mpm_period_s, max_steps_per_period,
+stall_joint_states, slow_down_s, diverge) and of `BridgeConfig` (profile, mpm_period_s, max_steps_per_period,
 contact_margin_m, random_start_rad), plus arm_lag_s and rig_out. Faults may be changed at run time
 (`ros2 param set`).
 Run: `python -m toolgen_sim_bridge.node --ros-args -p rig_out:=/tmp/rig.yaml`.
@@ -41,10 +42,10 @@ from toolgen_common.node_main import run_node
 from toolgen_common.pointcloud2 import numpy_to_cloud
 from toolgen_common.ros_conversions import stamp_to_seconds
 from toolgen_sim_bridge.arm import ArmConfig, CommandError
-from toolgen_sim_bridge.bridge import BridgeConfig, BridgeNodeConfig, SimBridgeCore, rig_description
+from toolgen_sim_bridge.bridge import BridgeConfig, BridgeNodeConfig, SimBridgeCore, ToolMesh, rig_description
 
 CORE_PARAMETERS = ("profile", "mpm_period_s", "max_steps_per_period", "contact_margin_m", "random_start_rad")
-FAULTS = ("drop_camera", "cloud_noise_m", "stall_joint_states", "slow_down_s")
+FAULTS = ("drop_camera", "cloud_noise_m", "stall_joint_states", "slow_down_s", "diverge")
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 CLOUD_QOS = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE)
 STAMP_AHEAD_S = 5.0  # a command stamped this far beyond the simulated clock is on another clock (wall time)
@@ -70,6 +71,7 @@ class SimBridgeNode(Node):
         self._commands_lock = threading.Lock()
         self._started_wall = None
         self._warned_stamps = False
+        self._reported_divergence = False
         self._next_camera_s = 0.0
         self._rng = np.random.default_rng(0)
         self._clock_pub = self.create_publisher(Clock, "/clock", 10)
@@ -113,6 +115,7 @@ class SimBridgeNode(Node):
     # ---- services ---------------------------------------------------------------------------------
     def _reset(self, request, response):
         from toolgen_sim_bridge.library import UnknownToolError
+        from toolgen_sim_bridge.tools import ToolMeshError
 
         if request.task not in TASKS:
             response.error_code, response.message = (
@@ -120,19 +123,28 @@ class SimBridgeNode(Node):
                 (f"unknown task {request.task[:64]!r}; expected one of {list(TASKS)}"),
             )
             return response
+        if request.tool and request.tool_mesh:
+            response.error_code = ResetScene.Response.UNKNOWN_TOOL
+            response.message = f"give a tool name or a tool mesh, not both ({request.tool!r}, {request.tool_mesh!r})"
+            return response
+        mesh = None
+        if request.tool_mesh:
+            mesh = ToolMesh(request.tool_mesh, request.tool_mesh_scale or None, request.tool_mesh_longest_side or None,
+                            request.tool_friction)  # fmt: skip
         try:
             with self._lock:
                 episode = self.core.reset(request.task, int(request.goal_seed), request.tool or None,
-                                          bool(request.random_initial_pose))  # fmt: skip
+                                          bool(request.random_initial_pose), mesh=mesh)  # fmt: skip
                 with self._commands_lock:
                     self._commands.clear()
                 self._started_wall = time.monotonic()
-                self._next_camera_s = 0.0
+                self._next_camera_s = self.core.time_s
+                self._reported_divergence = False
                 dough = self.core.dough_in_base()
                 goal = episode.goal_world - (np.linalg.inv(episode.world_in_base) @ dough)[:3, 3]
                 self._goal_pub.publish(numpy_to_cloud(goal.astype(np.float32), "dough"))
                 initial = self.core.chamfers()[1]
-        except UnknownToolError as exc:
+        except (UnknownToolError, ToolMeshError) as exc:
             response.error_code, response.message = ResetScene.Response.UNKNOWN_TOOL, str(exc)
             return response
         except Exception as exc:  # the bridge stays up; say what failed
@@ -141,6 +153,7 @@ class SimBridgeNode(Node):
             return response
         response.success, response.error_code, response.tool = True, ResetScene.Response.OK, episode.tool_name
         response.chamfer_initial = initial
+        response.stamp = Time(nanoseconds=int(round(episode.start_s * 1e9))).to_msg()
         response.message = f"{request.task} goal {request.goal_seed} with {episode.tool_name}"
         self.get_logger().info(f"reset: {response.message}")
         return response
@@ -154,8 +167,8 @@ class SimBridgeNode(Node):
             episode, check = self.core.episode, self.core.arm.check
             response.success = True
             response.normalized_chamfer_decrease, response.chamfer_initial, response.chamfer_now = ncd, initial, now
-            response.sim_time = self.core.time_s
-            response.real_time_factor = self.core.time_s / max(time.monotonic() - self._started_wall, 1e-9)
+            response.sim_time = self.core.time_s - episode.start_s
+            response.real_time_factor = response.sim_time / max(time.monotonic() - self._started_wall, 1e-9)
             response.env_steps, response.diverged = episode.mpm_steps, bool(episode.diverged)
             response.worst_velocity_ratio = check.worst["velocity"]
             response.worst_acceleration_ratio = check.worst["acceleration"]
@@ -193,7 +206,13 @@ class SimBridgeNode(Node):
                 except CommandError as exc:
                     self.get_logger().warning(f"joint_command refused: {exc}")
             steps = core.episode.mpm_steps
+            if self.stream.diverge and not core.episode.diverged:
+                core.inject_divergence()
             core.advance(dt)
+            if core.episode.diverged and not self._reported_divergence:
+                self._reported_divergence = True
+                self.get_logger().error(f"the simulation diverged ({core.episode.diverged}); the dough stands still "
+                                        "until the next reset, the arm and the services go on")  # fmt: skip
             if core.episode.mpm_steps > steps and self.stream.slow_down_s:
                 time.sleep(self.stream.slow_down_s)
             stamp = Time(nanoseconds=int(round(core.time_s * 1e9))).to_msg()
