@@ -24,7 +24,7 @@ def test_run_task_rolls_the_dough_from_the_cameras_through_toolgen_and_the_arm(t
     assert summary["execution"]["error_name"] == "OK", summary["execution"]
     score = summary["score"]
     print(f"run-task roll: NCD {score['normalized_chamfer_decrease']:.3f}, plan {summary['plan']['wall_s']:.1f} s, "
-          f"execution {summary['execution']['wall_s']:.1f} s, real-time factor {score['real_time_factor']:.2f}")  # fmt: skip
+          f"execution {summary['execution']['wall_s']:.1f} s, RTF {score['real_time_factor']:.2f}")  # fmt: skip
     assert score["normalized_chamfer_decrease"] > NCD_FLOOR
     assert not score["diverged"]
     assert score["limit_violations"] == 0 and 0 < summary["worst_limit_ratio"] <= 1.0  # checked densely by the bridge

@@ -15,7 +15,10 @@ from pathlib import Path
 
 from toolgen_app.run_task import GraphSession, RunTaskConfig, RunTaskError, run_episode, start_sim_graph, stop_sim_graph
 
-EPISODES = (("training tool", RunTaskConfig(task="roll")), ("novel tool", RunTaskConfig(task="roll", tool="pin_handled")))
+EPISODES = (
+    ("training tool", RunTaskConfig(task="roll")),
+    ("novel tool", RunTaskConfig(task="roll", tool="pin_french")),
+)
 
 
 def run_demo(out_dir: str = "out/demo") -> int:

@@ -220,6 +220,8 @@ class StreamingCore:
             raise NoRobotStateError(
                 f"joint_states stopped: the last one is {age:.1f} s old at waypoint {waypoint} (timeout {timeout:g} s)"
             )
+        if age > self.config.tracking_window_s:  # stalled state: judge nothing by it until fresh or timed out
+            return float("nan")
         measured_position = self.planner.tool_positions(np.asarray(q)[None], tool_in_flange)[0]
         # Distance to the closest commanded position of the last `tracking_window_s`: tolerant of the
         # state's transport latency, still catching an arm that does not follow.

@@ -226,7 +226,8 @@ class SimBridgeNode(Node):
             if self.stream.camera_rate_hz and core.time_s >= self._next_camera_s:
                 self._next_camera_s = core.time_s + 1.0 / self.stream.camera_rate_hz
                 self._publish_clouds(stamp)
-            ahead = core.time_s / self.stream.max_real_time_factor - (time.monotonic() - self._started_wall)
+            since_reset = core.time_s - core.episode.start_s
+            ahead = since_reset / self.stream.max_real_time_factor - (time.monotonic() - self._started_wall)
         if ahead > 0:
             time.sleep(ahead)
 

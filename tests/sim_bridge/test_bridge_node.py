@@ -113,6 +113,16 @@ def test_a_reset_starts_the_clock_the_arm_the_cameras_and_the_goal(bridge):
     assert 0 < score.real_time_factor <= 1.05  # never faster than real time
 
 
+def test_after_another_reset_the_simulated_clock_runs_on_from_where_it_was(bridge):
+    client, _, _ = bridge
+    before = sim_seconds(client.clock[-1].clock)
+    answer = client.call(client.reset, ResetScene.Request(task="roll", goal_seed=0))
+    assert answer.success and sim_seconds(answer.stamp) >= before  # never back to 0: use_sim_time nodes follow
+    count = len(client.clock)
+    client.wait(lambda: len(client.clock) > count + 50, timeout=30, what="the clock after the second reset")
+    assert sim_seconds(client.clock[-1].clock) > sim_seconds(answer.stamp)
+
+
 def test_the_arm_follows_joint_commands_stamped_on_the_simulated_clock(bridge):
     client, _, _ = bridge
     start = sim_seconds(client.clock[-1].clock)
