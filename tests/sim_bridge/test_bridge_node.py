@@ -21,6 +21,7 @@ from node_process import NodeProcess
 from toolgen_common.panda import Q_READY
 from toolgen_common.pointcloud2 import cloud_to_numpy
 from toolgen_perception.rig import load_rig
+from toolgen_sim_bridge.bridge import BridgeConfig
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 RELIABLE = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
@@ -103,7 +104,7 @@ def test_a_reset_starts_the_clock_the_arm_the_cameras_and_the_goal(bridge):
     assert np.all(np.diff(times) > 0)  # simulated time advances
     state = client.joints[-1]
     assert list(state.name) == [f"panda_joint{i}" for i in range(1, 8)]
-    np.testing.assert_allclose(state.position, Q_READY, atol=1e-9)  # the start configuration
+    np.testing.assert_allclose(state.position, BridgeConfig().q_start, atol=1e-9)  # the start configuration
     assert {client.clouds[k][-1].header.frame_id for k in range(3)} == {"cam0", "cam1", "cam2"}
     assert client.goal[-1].header.frame_id == "dough" and len(cloud_to_numpy(client.goal[-1]).points) > 1000
     rig = load_rig(folder / "rig.yaml")  # what the perception node reads
