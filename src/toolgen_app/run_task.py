@@ -47,12 +47,15 @@ from toolgen_common.interfaces import (
 )
 from toolgen_common.panda import PandaModel
 from toolgen_common.poses import pose_matrix
+from toolgen_common.ros_conversions import code_name, stamp_to_seconds
 from toolgen_common.validation import check_range
 from toolgen_sim_bridge.bridge import BridgeConfig
 
 PLANNED_POSES_TOPIC = "planned_tool_poses"  # the plan as a PoseArray (dough frame), for the recording
 RESET_SERVICE, SCORE_SERVICE = "/sim_bridge/reset_scene", "/sim_bridge/get_score"
 CAMERA_TOPICS = ("/cam0/points", "/cam1/points", "/cam2/points")
+READ_TOPICS = {DOUGH_CLOUD_TOPIC, TOOL_CLOUD_TOPIC, DOUGH_POSE_TOPIC, PERCEPTION_STATUS_TOPIC, JOINT_STATES_TOPIC,
+               GOAL_CLOUD_TOPIC}  # fmt: skip
 
 
 class RunTaskError(RuntimeError):
@@ -99,47 +102,34 @@ class RunTaskConfig:
         pose_matrix(self.tool_in_flange[:3], self.tool_in_flange[3:])  # raises on a bad grasp
 
 
-def seconds(stamp) -> float:
-    return stamp.sec + 1e-9 * stamp.nanosec
-
-
-def enum_name(cls, code: int) -> str:
-    names = {getattr(cls, n): n for n in dir(cls) if n.isupper() and isinstance(getattr(cls, n), int)}
-    return names.get(int(code), f"CODE_{code}")
+def in_frame(points: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """(N, 3) points given in the parent frame of `frame` (4, 4), expressed in `frame`."""
+    return (points - frame[:3, 3]) @ frame[:3, :3]
 
 
 class Recorder:
     """Serialized messages of the subscribed topics into a rosbag2 (MCAP) folder, stamped with receive time on
-    the simulated clock (as `ros2 bag record --use-sim-time`)."""
+    the simulated clock (as `ros2 bag record --use-sim-time`); safe to call from the executor's threads."""
 
     def __init__(self, path: Path):
-        from rosbags.rosbag2 import Writer
-        from rosbags.rosbag2.enums import StoragePlugin
-        from rosbags.typesys import Stores, get_typestore
+        from toolgen_perception.bags import CloudBagWriter
 
-        self.path = path
-        self._writer = Writer(path, version=8, storage_plugin=StoragePlugin.MCAP)
-        self._writer.open()
-        self._typestore = get_typestore(Stores.ROS2_JAZZY)
-        self._connections: dict[str, object] = {}
+        self._bag = CloudBagWriter(path)
         self._lock = threading.Lock()
         self.counts: dict[str, int] = {}
         self.closed = False
 
     def write(self, topic: str, msgtype: str, raw: bytes, timestamp_ns: int) -> None:
         with self._lock:
-            if self.closed:
-                return
-            if topic not in self._connections:
-                self._connections[topic] = self._writer.add_connection(topic, msgtype, typestore=self._typestore)
-            self._writer.write(self._connections[topic], timestamp_ns, raw)
-            self.counts[topic] = self.counts.get(topic, 0) + 1
+            if not self.closed:
+                self._bag.write_serialized(topic, msgtype, raw, timestamp_ns)
+                self.counts[topic] = self.counts.get(topic, 0) + 1
 
     def close(self) -> None:
         with self._lock:
             if not self.closed:
                 self.closed = True
-                self._writer.close()
+                self._bag.close()
 
 
 class GraphSession:
@@ -173,7 +163,7 @@ class GraphSession:
         self.goal_count = 0
         self.joints: list[tuple[float, np.ndarray]] = []  # (stamp [s], q), the last few seconds
         self.statuses: list = []
-        self.fused: list[tuple[float, object, object]] = []  # (stamp, dough msg, tool msg) while `collecting`
+        self.fused: list[tuple[object, object]] = []  # (dough msg, tool msg) of each fusion while `collecting`
         self.collecting = False
         self.recorder: Recorder | None = None
         self._record_cameras = False
@@ -196,9 +186,8 @@ class GraphSession:
             def on_raw(raw, topic=topic, msg_type=msg_type, msgtype=msgtype):
                 if self.recorder is not None and (self._record_cameras or topic not in CAMERA_TOPICS):
                     self.recorder.write(topic, msgtype, bytes(raw), self.node.get_clock().now().nanoseconds)
-                if topic in CAMERA_TOPICS or topic == "/clock":
-                    return
-                self._on_message(topic, deserialize_message(bytes(raw), msg_type))
+                if topic in READ_TOPICS:  # the others are only recorded
+                    self._on_message(topic, deserialize_message(bytes(raw), msg_type))
 
             self.node.create_subscription(msg_type, topic, on_raw, qos, raw=True)
         self._plan_pub = self.node.create_publisher(PoseArray, PLANNED_POSES_TOPIC, latched)
@@ -219,7 +208,7 @@ class GraphSession:
             if topic == GOAL_CLOUD_TOPIC:
                 self.goal_count += 1
             elif topic == JOINT_STATES_TOPIC and len(msg.position) == 7:
-                self.joints.append((seconds(msg.header.stamp), np.asarray(msg.position, dtype=np.float64)))
+                self.joints.append((stamp_to_seconds(msg.header.stamp), np.asarray(msg.position, dtype=np.float64)))
                 del self.joints[:-1000]
             elif topic == PERCEPTION_STATUS_TOPIC:
                 self.statuses.append(msg)
@@ -227,7 +216,7 @@ class GraphSession:
             elif topic == TOOL_CLOUD_TOPIC and self.collecting:
                 dough = self.latest.get(DOUGH_CLOUD_TOPIC)
                 if dough is not None and dough.header.stamp == msg.header.stamp:
-                    self.fused.append((seconds(msg.header.stamp), dough, msg))
+                    self.fused.append((dough, msg))
 
     def wait_for_graph(self, timeout_s: float) -> None:
         """Every service and the action server the episode needs (names the missing ones)."""
@@ -314,7 +303,7 @@ def _reset(session: GraphSession, config: RunTaskConfig):
                                  random_initial_pose=config.random_initial_pose)  # fmt: skip
     answer = session.call(session.reset_client, request, config.reset_timeout_s, "reset")
     if not answer.success:
-        name = enum_name(ResetScene.Response, answer.error_code)
+        name = code_name(ResetScene.Response, answer.error_code)
         raise RunTaskError(f"reset refused ({name}): {answer.message}", exit_code=3)
     return answer
 
@@ -330,7 +319,7 @@ def _perceive(session: GraphSession, config: RunTaskConfig, reset_stamp_s: float
         dough = latest.get(DOUGH_CLOUD_TOPIC)
         return (
             session.goal_count > goals_before and dough is not None and tool is not None and pose is not None
-            and seconds(tool.header.stamp) >= reset_stamp_s and tool.width * tool.height > 0
+            and stamp_to_seconds(tool.header.stamp) >= reset_stamp_s and tool.width * tool.height > 0
             and dough.header.stamp == tool.header.stamp == pose.header.stamp
         )  # fmt: skip
 
@@ -341,7 +330,7 @@ def _perceive(session: GraphSession, config: RunTaskConfig, reset_stamp_s: float
         dough_msg, tool_msg = session.latest[DOUGH_CLOUD_TOPIC], session.latest[TOOL_CLOUD_TOPIC]
         pose_msg, goal_msg = session.latest[DOUGH_POSE_TOPIC], session.latest[GOAL_CLOUD_TOPIC]
         statuses = list(session.statuses)
-    stamp = seconds(tool_msg.header.stamp)
+    stamp = stamp_to_seconds(tool_msg.header.stamp)
     dough_in_base = pose_to_matrix(pose_msg.pose, "dough_pose")
     tool_in_base = session.model.fk(session.joints_at(stamp)) @ pose_matrix(
         config.tool_in_flange[:3], config.tool_in_flange[3:]
@@ -350,8 +339,8 @@ def _perceive(session: GraphSession, config: RunTaskConfig, reset_stamp_s: float
     values = [dict((kv.key, kv.value) for kv in s.values) for s in statuses]
     status = next((v for v in reversed(values) if "set_stamp" in v and abs(float(v["set_stamp"]) - stamp) < 1e-6), {})
     return {
-        "observation": (dough_base - dough_in_base[:3, 3]) @ dough_in_base[:3, :3],
-        "tool": (tool_base - tool_in_base[:3, 3]) @ tool_in_base[:3, :3],
+        "observation": in_frame(dough_base, dough_in_base),
+        "tool": in_frame(tool_base, tool_in_base),
         "goal": cloud_to_numpy(goal_msg).points,
         "goal_frame": goal_msg.header.frame_id,
         "dough_in_base": dough_in_base,
@@ -382,7 +371,7 @@ def _plan(session: GraphSession, config: RunTaskConfig, perceived: dict):
     answer = session.call(session.plan_client, build_request(spec), config.plan_timeout_s, "plan")
     wall = time.monotonic() - start
     if not answer.success:
-        name = enum_name(PlanToolTrajectory.Response, answer.error_code)
+        name = code_name(PlanToolTrajectory.Response, answer.error_code)
         raise RunTaskError(f"the planner answered {name}: {answer.message}", exit_code=3)
     return answer, wall
 
@@ -419,7 +408,7 @@ def _execute(session: GraphSession, config: RunTaskConfig, plan, pose_msg) -> di
     result = result_future.result().result
     return {
         "success": bool(result.success),
-        "error_name": enum_name(ExecuteToolTrajectory.Result, result.error_code),
+        "error_name": code_name(ExecuteToolTrajectory.Result, result.error_code),
         "message": result.message,
         "wall_s": time.monotonic() - start,
         "sim_s": session.now_s() - sim_start,
@@ -460,10 +449,10 @@ def _write_gif(path: Path, session: GraphSession, perceived: dict, config: RunTa
     D = perceived["dough_in_base"]
     rng = np.random.default_rng(0)
     frames, tools = [], []
-    for _, dough_msg, tool_msg in fused:
-        dough = (cloud_to_numpy(dough_msg).points - D[:3, 3]) @ D[:3, :3]
+    for dough_msg, tool_msg in fused:
+        dough = in_frame(cloud_to_numpy(dough_msg).points, D)
         frames.append(dough[rng.choice(len(dough), 3000, replace=len(dough) < 3000)])
-        tools.append((cloud_to_numpy(tool_msg).points - D[:3, 3]) @ D[:3, :3])
+        tools.append(in_frame(cloud_to_numpy(tool_msg).points, D))
     return render_gif(path, np.stack(frames), tools, perceived["goal"], title, fps=4,
                       elevation=VIEW_ELEVATION_DEG[config.task])  # fmt: skip
 
@@ -511,7 +500,7 @@ def _run_stages(session: GraphSession, config: RunTaskConfig, out: Path, summary
     reset = _reset(session, config)
     summary["tool"], summary["chamfer_initial_m"] = reset.tool, reset.chamfer_initial
     log(f"[run-task] {reset.message}; waiting for the perception node's clouds")
-    perceived = _perceive(session, config, seconds(reset.stamp), goals_before)
+    perceived = _perceive(session, config, stamp_to_seconds(reset.stamp), goals_before)
     summary["perception"] = p = perceived["report"]
     log(f"[run-task] perceived: dough {p['dough_points']} points, tool {p['tool_points']} points from "
         f"{p['cameras_used'] or '?'} ({p['wait_s']:.1f} s); planning")  # fmt: skip

@@ -1,5 +1,5 @@
-"""geometry_msgs <-> 4x4 numpy poses (quaternions x, y, z, w; invalid poses raise poses.PoseError), and stamps
--> seconds."""
+"""geometry_msgs <-> 4x4 numpy poses (quaternions x, y, z, w; invalid poses raise poses.PoseError), stamps
+-> seconds, and the names of interface error codes."""
 
 from __future__ import annotations
 
@@ -39,3 +39,10 @@ def matrix_to_transform(T: np.ndarray) -> Transform:
     )  # fmt: skip
     transform.rotation = pose.orientation
     return transform
+
+
+def code_name(message_type, code: int) -> str:
+    """The name of an error-code constant (uppercase int attributes) of a service response or action result."""
+    names = {getattr(message_type, n): n for n in dir(message_type)
+             if n.isupper() and isinstance(getattr(message_type, n), int)}  # fmt: skip
+    return names.get(int(code), "UNKNOWN")

@@ -22,7 +22,8 @@ class BagError(ValueError):
 
 
 class CloudBagWriter:
-    """Append PointCloud2 messages to a new rosbag2 (MCAP) folder; one connection per topic."""
+    """Append PointCloud2 messages (or any serialised message, `write_serialized`) to a new rosbag2 (MCAP)
+    folder; one connection per topic."""
 
     def __init__(self, path: str | Path):
         path = Path(path)
@@ -35,9 +36,13 @@ class CloudBagWriter:
         self.count = 0
 
     def write(self, topic: str, msg: PointCloud2, timestamp_ns: int) -> None:
+        self.write_serialized(topic, POINTCLOUD2, serialize_message(msg), timestamp_ns)
+
+    def write_serialized(self, topic: str, msgtype: str, raw: bytes, timestamp_ns: int) -> None:
+        """A CDR-serialised message of type `msgtype` (e.g. sensor_msgs/msg/JointState, a ROS 2 Jazzy type)."""
         if topic not in self._connections:
-            self._connections[topic] = self._writer.add_connection(topic, POINTCLOUD2, typestore=self._typestore)
-        self._writer.write(self._connections[topic], timestamp_ns, serialize_message(msg))
+            self._connections[topic] = self._writer.add_connection(topic, msgtype, typestore=self._typestore)
+        self._writer.write(self._connections[topic], timestamp_ns, raw)
         self.count += 1
 
     def close(self) -> None:

@@ -277,14 +277,15 @@ class PerceptionPipeline:
         start = time.perf_counter()
         plane = fit_table_plane(fused, cfg)
         height = fused @ plane[:3] + plane[3]
-        objects = fused[height > cfg.above_table_m]
+        above = height > cfg.above_table_m
+        objects = fused[above]
         timings["table_s"] = time.perf_counter() - start
         if len(objects) < cfg.cluster_min_points:
             raise PerceptionError("nothing above the table plane in the workspace")
 
         start = time.perf_counter()
         labels = np.asarray(_pcd(objects).cluster_dbscan(cfg.cluster_eps_m, cfg.cluster_min_points))
-        dough_label, tool_label = self._pick_clusters(objects, labels, height[height > cfg.above_table_m])
+        dough_label, tool_label = self._pick_clusters(objects, labels, height[above])
         surface = objects[labels == dough_label]
         tool = objects[labels == tool_label] if tool_label is not None else np.zeros((0, 3))
         timings["segment_s"] = time.perf_counter() - start

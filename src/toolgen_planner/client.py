@@ -12,7 +12,7 @@ import numpy as np
 
 from toolgen_common.interfaces import PLAN_SERVICE
 from toolgen_common.pointcloud2 import numpy_to_cloud
-from toolgen_common.ros_conversions import stamp_to_seconds
+from toolgen_common.ros_conversions import code_name, matrix_to_pose, stamp_to_seconds
 
 
 @dataclass(frozen=True)
@@ -50,8 +50,6 @@ def build_request(spec: PlanRequestSpec):
     request.lambda_regularisation = spec.lambda_regularisation
     request.return_generated_clouds = spec.return_generated_clouds
     if spec.tool_pose_hint is not None:
-        from toolgen_common.ros_conversions import matrix_to_pose
-
         request.tool_pose_hint.header.frame_id = spec.frame_id
         request.tool_pose_hint.pose = matrix_to_pose(np.asarray(spec.tool_pose_hint, dtype=np.float64))
     return request
@@ -61,15 +59,10 @@ def response_summary(response) -> dict:
     """JSON-friendly view of a PlanToolTrajectory response."""
     from toolgen_interfaces.srv import PlanToolTrajectory
 
-    codes = {
-        getattr(PlanToolTrajectory.Response, name): name
-        for name in dir(PlanToolTrajectory.Response)
-        if name.isupper() and isinstance(getattr(PlanToolTrajectory.Response, name), int)
-    }
     return {
         "success": bool(response.success),
         "error_code": int(response.error_code),
-        "error_name": codes.get(int(response.error_code), "UNKNOWN"),
+        "error_name": code_name(PlanToolTrajectory.Response, response.error_code),
         "message": response.message,
         "chosen_tool_index": int(response.chosen_tool_index),
         "tool_poses": [

@@ -113,6 +113,9 @@ class ToolGenPlanner:
         tools = [check_points(np.asarray(t), f"tool {i}") for i, t in enumerate(tools)]
         if not tools:
             raise ValueError("no tool cloud given")
+        hint = None if tool_pose_hint is None else np.asarray(tool_pose_hint, dtype=np.float64)[:3, :3]
+        if hint is not None and len(tools) > 1:
+            raise ValueError("tool_pose_hint applies to a single tool, not to candidates")
         rng, g = np.random.default_rng(seed), torch.Generator().manual_seed(seed)
         timings: dict[str, float] = {}
         clock = time.perf_counter()
@@ -150,9 +153,6 @@ class ToolGenPlanner:
                              fast_points=config.rank_points, fast_refine_iters=0, fast_final_iters=0)  # fmt: skip
             fits = [align_reset(tool, observation, samples_m[k], coarse).fit_cost for k in range(K)]
             best = int(np.argmin(fits))
-        hint = None if tool_pose_hint is None else np.asarray(tool_pose_hint, dtype=np.float64)[:3, :3]
-        if hint is not None and len(tools) > 1:
-            raise ValueError("tool_pose_hint applies to a single tool, not to candidates")
         reset = align_reset(tool, observation, samples_m[best], pose_config, rotation_hint=hint)
         lap("reset_align_s")
 

@@ -189,8 +189,7 @@ def _adam_reset(q, t, tool, generated0, dough, config, iters, lr, hint=None):
         R = geo.quat_to_matrix(q)
         cost = reset_cost(R, t, tool, generated0, dough, config.lambda_collision)
         if hint is not None:
-            cos = ((hint.T[None] @ R).diagonal(dim1=1, dim2=2).sum(-1) - 1) / 2
-            cost = cost + config.hint_weight_m * (1 - cos)
+            cost = cost + config.hint_weight_m * (1 - _rotation_cos(R, hint))
         cost.sum().backward()
         opt.step()
         with torch.no_grad():
@@ -214,10 +213,14 @@ def _icp_reset(R, t, tool: ToolCloud, generated0, iters):
     return R, t
 
 
+def _rotation_cos(R: torch.Tensor, hint: torch.Tensor) -> torch.Tensor:
+    """(K,) cosines of the angles between rotations R (K, 3, 3) and `hint` (3, 3)."""
+    return ((hint.T[None] @ R).diagonal(dim1=1, dim2=2).sum(-1) - 1) / 2
+
+
 def _rotation_angles(R: torch.Tensor, hint: torch.Tensor) -> torch.Tensor:
     """(K,) angles [rad] between rotations R (K, 3, 3) and `hint` (3, 3)."""
-    cos = ((hint.T[None] @ R).diagonal(dim1=1, dim2=2).sum(-1) - 1) / 2
-    return torch.arccos(cos.clamp(-1.0, 1.0))
+    return torch.arccos(_rotation_cos(R, hint).clamp(-1.0, 1.0))
 
 
 def _pick_reset(R: torch.Tensor, cost: torch.Tensor, hint, tie_m: float) -> int:

@@ -12,8 +12,8 @@ the dough.
 Time: `advance(dt)` moves the arm (robot time, which runs on across resets: a clock never goes back); every
 `mpm_period_s` the simulator's tool follows the arm's tool pose with at most `max_steps_per_period` env
 steps within the per-step motion limits (the evaluation protocol's K = 5 steps per 0.5 s waypoint at the
-default 0.1 s). While neither the simulator's tool nor
-the arm's is within `contact_margin_m` of the dough's bounding box, the tool is moved there at once.
+default 0.1 s). While neither the simulator's tool nor the arm's is within `contact_margin_m` of the dough's
+bounding box, the tool is moved there at once.
 """
 
 from __future__ import annotations
@@ -157,6 +157,10 @@ class SimBridgeCore:
             if np.all((q >= Q_MIN) & (q <= Q_MAX)) and acceptable(q):
                 return q
         raise ValueError(f"no random start for {self.tool.name} in 200 draws: lower random_start_rad")
+
+    def episode_time_s(self) -> float:
+        """Robot time since the reset [s]."""
+        return self.time_s - self.episode.start_s
 
     # ---- poses ----------------------------------------------------------------------------------
     def arm_tool_world(self) -> np.ndarray:

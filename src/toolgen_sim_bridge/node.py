@@ -167,7 +167,7 @@ class SimBridgeNode(Node):
             episode, check = self.core.episode, self.core.arm.check
             response.success = True
             response.normalized_chamfer_decrease, response.chamfer_initial, response.chamfer_now = ncd, initial, now
-            response.sim_time = self.core.time_s - episode.start_s
+            response.sim_time = self.core.episode_time_s()
             response.real_time_factor = response.sim_time / max(time.monotonic() - self._started_wall, 1e-9)
             response.env_steps, response.diverged = episode.mpm_steps, bool(episode.diverged)
             response.worst_velocity_ratio = check.worst["velocity"]
@@ -226,8 +226,7 @@ class SimBridgeNode(Node):
             if self.stream.camera_rate_hz and core.time_s >= self._next_camera_s:
                 self._next_camera_s = core.time_s + 1.0 / self.stream.camera_rate_hz
                 self._publish_clouds(stamp)
-            since_reset = core.time_s - core.episode.start_s
-            ahead = since_reset / self.stream.max_real_time_factor - (time.monotonic() - self._started_wall)
+            ahead = core.episode_time_s() / self.stream.max_real_time_factor - (time.monotonic() - self._started_wall)
         if ahead > 0:
             time.sleep(ahead)
 
