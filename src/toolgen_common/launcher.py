@@ -61,13 +61,22 @@ BUILTIN_GRAPHS: dict[str, tuple[NodeSpec, ...]] = {
     "planner_executor": (NodeSpec("planner", "toolgen_planner.node"), NodeSpec("executor", "toolgen_executor.node")),
     "sim_bridge": (NodeSpec("sim_bridge", "toolgen_sim_bridge.node"),),
     # The whole graph on the simulator: everyone on the bridge's /clock; perception reads the bridge's rig.
-    # Four nodes share the CPU with the simulator: cameras at 1 Hz, a fusion every 2 s, one torch thread.
+    # Four nodes share the CPU with the simulator: cameras at 1 Hz, a fusion every 2 s, one torch thread, and
+    # simulated time at most half as fast as wall time, so that a starved executor does not fall behind /clock.
     "sim": (
         NodeSpec(
             "sim_bridge",
             "toolgen_sim_bridge.node",
-            ("--ros-args", "-p", "rig_out:={run_dir}/rig.yaml", "-p", "camera_rate_hz:=1.0"),
-        ),  # fmt: skip
+            (
+                "--ros-args",
+                "-p",
+                "rig_out:={run_dir}/rig.yaml",
+                "-p",
+                "camera_rate_hz:=1.0",
+                "-p",
+                "max_real_time_factor:=0.5",
+            ),
+        ),
         NodeSpec(
             "perception",
             "toolgen_perception.node",
