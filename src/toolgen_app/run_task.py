@@ -136,6 +136,8 @@ class GraphSession:
     """A client node on the sim graph: the services and the action it calls, the topics it reads, a recorder.
 
     The node runs on the simulated clock (use_sim_time), so the recording's receive stamps match the messages'.
+    Setting `cancel_motion` during an episode cancels its motion (the executor brings the arm to rest; the
+    episode still takes the score).
     """
 
     def __init__(self, wait_for_graph_s: float = 120.0, launcher: subprocess.Popen | None = None):
@@ -165,6 +167,7 @@ class GraphSession:
         self.statuses: list = []
         self.fused: list[tuple[object, object]] = []  # (dough msg, tool msg) of each fusion while `collecting`
         self.collecting = False
+        self.cancel_motion = threading.Event()  # set during an episode: the motion is cancelled, the score taken
         self.recorder: Recorder | None = None
         self._record_cameras = False
 
@@ -397,6 +400,7 @@ def _execute(session: GraphSession, config: RunTaskConfig, plan, pose_msg) -> di
         raise RunTaskError("the executor rejected the goal", exit_code=3)
     result_future = handle.get_result_async()
     deadline = time.monotonic() + config.execution_timeout_s
+    cancelled = False
     while not result_future.done():
         session._check_launcher()
         if not session.action.server_is_ready():
@@ -404,6 +408,9 @@ def _execute(session: GraphSession, config: RunTaskConfig, plan, pose_msg) -> di
         if time.monotonic() > deadline:
             handle.cancel_goal_async()
             raise RunTaskError(f"the motion did not end within {config.execution_timeout_s:.0f} s (cancelled)")
+        if session.cancel_motion.is_set() and not cancelled:  # the executor brings the arm to rest, then answers
+            handle.cancel_goal_async()
+            cancelled = True
         time.sleep(0.05)
     result = result_future.result().result
     return {
@@ -475,6 +482,7 @@ def run_episode(session: GraphSession, config: RunTaskConfig, out: Path, log=pri
         raise
     finally:
         session.collecting = False
+        session.cancel_motion.clear()
         session.recorder.close()
         summary["wall_s"] = time.monotonic() - wall_start
         summary["recording"] = {"path": str(recording), "messages": dict(sorted(session.recorder.counts.items()))}

@@ -56,6 +56,9 @@ class IKConfig:
     seed_std_rad: float = 0.3
     max_iterations: int = 60
     random_seed: int = 0
+    # A waypoint whose solution moves a joint by more than this from the previous waypoint's is re-solved from
+    # that one (0.3 rad in a 0.5 s step is about half the joints' speed at limit_scale 0.5).
+    max_step_rad: float = 0.3
 
     def __post_init__(self):
         check_range("position_tolerance_m", self.position_tolerance_m, 0.0, 0.1, low_inclusive=False)
@@ -64,6 +67,7 @@ class IKConfig:
         check_range("seed_std_rad", self.seed_std_rad, 0.0, 3.2)
         check_range("max_iterations", self.max_iterations, 1, 10000, integer=True)
         check_range("random_seed", self.random_seed, 0, integer=True)
+        check_range("max_step_rad", self.max_step_rad, 0.0, 10.0, low_inclusive=False)
 
 
 @dataclass(frozen=True)

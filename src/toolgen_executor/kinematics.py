@@ -17,6 +17,11 @@ from toolgen_executor.config import IKConfig
 IK_CHUNK = 64  # waypoints per IK batch: a goal of H + 1 = 51 poses is one batch
 
 
+def within_limits(q: np.ndarray) -> np.ndarray:
+    """(..., 7) -> (...,) bool: every joint inside its limits."""
+    return ((q >= Q_MIN - 1e-9) & (q <= Q_MAX + 1e-9)).all(axis=-1)
+
+
 class PlanningStopped(Exception):
     """Planning was interrupted by its `should_stop` (the goal was cancelled or superseded)."""
 
@@ -79,15 +84,22 @@ class PandaKinematics(PandaModel):
         solution = solver.solve(pk.Transform3d(matrix=torch.as_tensor(targets, dtype=self.dtype)))
         return solution.solutions.numpy(), solution.converged.numpy()  # (N, S, 7), (N, S)
 
+    @staticmethod
+    def _step(candidates: np.ndarray, ok: np.ndarray, previous: np.ndarray) -> float:
+        """Largest joint move [rad] to the converged candidate closest to `previous`."""
+        distance = np.linalg.norm(candidates - previous, axis=1) + np.where(ok, 0.0, 1e6)
+        return float(np.abs(candidates[int(np.argmin(distance))] - previous).max())
+
     def solve_ik(self, targets, q_seed, config: IKConfig | None = None, should_stop=None) -> IKResult:
         """Joint solutions for end-link poses `targets` (N, 4, 4) in panda_link0, in order.
 
         All waypoints are solved in one batch from `num_seeds` starts around `q_seed`; then, walking along
         the waypoints, the converged solution closest to the previous waypoint's is taken (so consecutive
-        solutions stay on one branch). Waypoints without such a solution are re-solved seeded from the
-        previous waypoint's solution. Solutions respect the joint limits. Never clips silently: check
-        `reachable`, or use `solve_ik_strict`. Waypoints are solved IK_CHUNK at a time; `should_stop()` is
-        asked before each chunk and each retry, and True raises PlanningStopped.
+        solutions stay on one branch). Waypoints without such a solution, or whose closest one moves a joint by
+        more than `max_step_rad` from the previous waypoint's, are re-solved seeded from that solution.
+        Solutions respect the joint limits. Never clips silently: check `reachable`, or use `solve_ik_strict`.
+        Waypoints are solved IK_CHUNK at a time; `should_stop()` is asked before each chunk and each retry, and
+        True raises PlanningStopped.
         """
         config = config or IKConfig()
         targets = np.asarray(targets, dtype=np.float64)
@@ -102,26 +114,26 @@ class PandaKinematics(PandaModel):
         chosen = np.empty((len(targets), 7))
         previous = q_seed
         for i in range(len(targets)):
-            in_limits = ((solutions[i] >= Q_MIN - 1e-9) & (solutions[i] <= Q_MAX + 1e-9)).all(axis=1)
-            ok = converged[i] & in_limits
-            if not ok.any():  # retry from the previous solution (and perturbations of it)
+            candidates, ok = solutions[i], converged[i] & within_limits(solutions[i])
+            # No solution, or (past waypoint 0, whose seeds already start at q_seed) only solutions on another
+            # branch: re-solve from the previous waypoint's solution (a redundant arm drifts along its null space
+            # near a singularity, and the batch's solutions drift away from the path's branch).
+            if not ok.any() or (i > 0 and self._step(candidates, ok, previous) > config.max_step_rad):
                 check_stop(should_stop)
                 local, local_ok = self._solve(
                     targets[i : i + 1], np.vstack([previous, seeds - q_seed + previous]), config
                 )
-                in_limits = ((local[0] >= Q_MIN - 1e-9) & (local[0] <= Q_MAX + 1e-9)).all(axis=1)
-                solutions_i, ok = local[0], local_ok[0] & in_limits
-            else:
-                solutions_i = solutions[i]
+                candidates = np.vstack([candidates, local[0]])
+                ok = np.concatenate([ok, local_ok[0] & within_limits(local[0])])
             # Closest converged solution; when none converged, the closest attempt (reported unreachable).
-            distance = np.linalg.norm(solutions_i - previous, axis=1) + np.where(ok, 0.0, 1e6)
-            chosen[i] = solutions_i[int(np.argmin(distance))]
+            distance = np.linalg.norm(candidates - previous, axis=1) + np.where(ok, 0.0, 1e6)
+            chosen[i] = candidates[int(np.argmin(distance))]
             previous = chosen[i]
         position, rotation = self.pose_errors(chosen, targets)
         reachable = (
             (position <= config.position_tolerance_m * 1.0001)
             & (rotation <= config.rotation_tolerance_rad * 1.0001)
-            & ((chosen >= Q_MIN - 1e-9) & (chosen <= Q_MAX + 1e-9)).all(axis=1)
+            & within_limits(chosen)
         )
         return IKResult(q=chosen, position_error=position, rotation_error=rotation, reachable=reachable)
 

@@ -5,9 +5,10 @@ translation only: the world's origin sits at `world_in_base` (the table, and the
 the dough frame, its centroid projected onto the table, lands where each sampled dough settles). The tool
 is rigidly attached to the flange by the grasp `tool_in_flange`; its pose is FK(q) @ tool_in_flange. The
 tool starts where the arm holds it at `q_start` (the arm parks it: the task's own parked pose is not used):
-beside the dough, 20 cm up, where the three cameras see it; `random_initial_pose` draws the start
-configuration around `q_start` among those that keep the whole tool in view, above the table and clear of
-the dough.
+beside the dough, 20 cm up, where the three cameras see it; a tool that sticks out of the cameras' box there
+(a long one held at its end) is turned about the flange axis by 90, -90 or 180 deg until it fits.
+`random_initial_pose` draws the start configuration around that one among those that keep the whole tool in
+view, above the table and clear of the dough.
 
 Time: `advance(dt)` moves the arm (robot time, which runs on across resets: a clock never goes back); every
 `mpm_period_s` the simulator's tool follows the arm's tool pose with at most `max_steps_per_period` env
@@ -133,9 +134,8 @@ class SimBridgeCore:
         return self.episode
 
     def _start_configuration(self, particles: np.ndarray, world_in_base: np.ndarray, seed: int | None) -> np.ndarray:
-        """q_start, or (seed given) a seeded draw around it whose tool is inside `start_box_m` and clear of the
-        dough (rejection sampling; q_start itself must qualify)."""
-        q_start = np.asarray(self.config.q_start, dtype=np.float64)
+        """q_start, turned about the flange axis until the tool fits (`start_box_m`, clear of the dough), or (seed
+        given) a seeded draw around that one which fits too (rejection sampling)."""
         box_lo, box_hi = (np.asarray(b) for b in self.config.start_box_m)
         dough_lo = particles.min(axis=0) - self.config.start_clearance_m
         dough_hi = particles.max(axis=0) + self.config.start_clearance_m
@@ -147,13 +147,17 @@ class SimBridgeCore:
             inside = np.all((points >= box_lo) & (points <= box_hi))
             return inside and not np.all((points >= dough_lo) & (points <= dough_hi), axis=1).any()
 
-        if not acceptable(q_start):
-            raise ValueError(f"{self.tool.name} held at q_start leaves the start box or touches the dough's box")
+        turns = [np.asarray(self.config.q_start, dtype=np.float64) + [0, 0, 0, 0, 0, 0, a]
+                 for a in (0.0, np.pi / 2, -np.pi / 2, np.pi, -np.pi)]  # fmt: skip
+        parked = next((q for q in turns if np.all((q >= Q_MIN) & (q <= Q_MAX)) and acceptable(q)), None)
+        if parked is None:
+            raise ValueError(f"{self.tool.name} held at q_start (turned about the flange by 0, +-90 or 180 deg) leaves "
+                             f"the cameras' box {self.config.start_box_m} m or touches the dough's box")  # fmt: skip
         if seed is None:
-            return q_start
+            return parked
         rng = np.random.default_rng([seed, 1])
         for _ in range(200):
-            q = q_start + rng.uniform(-1, 1, 7) * self.config.random_start_rad
+            q = parked + rng.uniform(-1, 1, 7) * self.config.random_start_rad
             if np.all((q >= Q_MIN) & (q <= Q_MAX)) and acceptable(q):
                 return q
         raise ValueError(f"no random start for {self.tool.name} in 200 draws: lower random_start_rad")

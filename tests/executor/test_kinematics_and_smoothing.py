@@ -3,7 +3,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from toolgen_common.panda import DDDQ_MAX, DDQ_MAX, DQ_MAX, Q_MAX, Q_MIN, Q_READY
-from toolgen_executor.config import SmoothingConfig, WorkspaceBox
+from toolgen_executor.config import IKConfig, SmoothingConfig, WorkspaceBox
 from toolgen_executor.kinematics import PandaKinematics, UnreachableError
 from toolgen_executor.planning import InvalidTrajectoryError, TrajectoryPlanner, tool_to_flange_targets
 from toolgen_executor.safety import LimitViolationError, check_samples, fresh_samples
@@ -46,6 +46,21 @@ def test_ik_stays_on_one_branch_along_a_path(kin):
     qs = Q_READY + np.linspace(0, 1, 30)[:, None] * np.array([0.4, 0.2, -0.3, 0.3, 0.2, -0.2, 0.5])
     q = kin.solve_ik_strict(kin.fk(qs), Q_READY)
     assert np.abs(np.diff(q, axis=0)).max() < 0.1  # no jumps between consecutive waypoints
+
+
+def test_ik_keeps_the_branch_past_a_singularity(kin):
+    # A path where joint 1 goes to 0 (joints 0 and 2 aligned): seeded from a distant start, the batch's
+    # solutions drift along the null space; the closest of them once jumped 1.4 rad between waypoints (a Large
+    # scoop plan failed the executor's path check so). Re-solving from the previous waypoint keeps steps small.
+    q_from = np.array([1.6, -0.8, -2.1, -2.2, 0.5, 2.0, -0.6])
+    q_to = np.array([2.59, -0.01, -2.53, -2.43, -0.39, 2.28, 0.44])
+    q_path = q_from + np.linspace(0, 1, 51)[:, None] * (q_to - q_from)
+    q_start = np.array([0.5827, -0.6888, -0.6248, -2.8331, -0.4735, 2.1883, -1.2077])
+    result = kin.solve_ik(kin.fk(q_path), q_start)
+    assert result.reachable.all()
+    assert np.abs(np.diff(result.q, axis=0)).max() < 0.3
+    jumping = kin.solve_ik(kin.fk(q_path), q_start, IKConfig(max_step_rad=10.0))  # the check matters here
+    assert np.abs(np.diff(jumping.q, axis=0)).max() > 1.0
 
 
 def test_unreachable_waypoint_is_reported_by_index(kin):

@@ -70,3 +70,18 @@ def test_a_scripted_roll_streamed_as_joint_commands_flattens_the_dough(bridge):
     assert not episode.diverged
     assert bridge.score() > 0.8
     assert sum(bridge.arm.check.violations.values()) == 0
+
+
+def test_a_long_tool_held_at_its_end_is_parked_turned_about_the_flange_and_in_view(bridge):
+    # pin_slim's frame is at one end of its 32 cm: held like q_start holds pin_plain it would point back at the
+    # robot, out of the cameras' box; the bridge turns it about the flange axis until it fits.
+    bridge.reset("roll", goal_seed=0, tool_name="pin_slim")
+    q_start = np.asarray(BridgeConfig().q_start)
+    turn = bridge.arm.q - q_start
+    np.testing.assert_allclose(turn[:6], 0.0, atol=1e-12)
+    assert min(abs(abs(turn[6]) - a) for a in (np.pi / 2, np.pi)) < 1e-9
+    tool = bridge.arm_tool_world()
+    points = bridge.tool.points @ tool[:3, :3].T + tool[:3, 3]
+    low, high = (np.asarray(b) for b in BridgeConfig().start_box_m)
+    assert np.all((points >= low) & (points <= high))
+    assert all((v.labels == 2).sum() > 100 for v in bridge.camera_views())  # each camera sees the tool

@@ -7,6 +7,7 @@ import time
 import numpy as np
 import pytest
 import rclpy
+import trimesh
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
@@ -112,6 +113,19 @@ def test_a_reset_starts_the_clock_the_arm_the_cameras_and_the_goal(bridge):
     score = client.call(client.score, GetScore.Request())
     assert score.success and score.normalized_chamfer_decrease == pytest.approx(0.0, abs=1e-9)
     assert 0 < score.real_time_factor <= 1.05  # never faster than real time
+
+
+def test_a_reset_with_a_users_tool_mesh_holds_that_tool(bridge, tmp_path):
+    client, node, _ = bridge
+    pin = tmp_path / "my_pin.stl"  # a 250 mm x 30 mm cylinder in millimetres, its axis along the mesh's x
+    trimesh.creation.cylinder(radius=15.0, height=250.0, sections=32).apply_transform(
+        trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0])
+    ).export(pin)
+    answer = client.call(client.reset, ResetScene.Request(task="roll", tool_mesh=str(pin), tool_mesh_scale=0.001))
+    assert answer.success and "my_pin" in answer.tool, answer.message
+    missing = client.call(client.reset, ResetScene.Request(task="roll", tool_mesh=str(tmp_path / "nothing.obj")))
+    assert missing.error_code == ResetScene.Response.UNKNOWN_TOOL and "nothing.obj" in missing.message
+    assert node.proc.poll() is None
 
 
 def test_after_another_reset_the_simulated_clock_runs_on_from_where_it_was(bridge):

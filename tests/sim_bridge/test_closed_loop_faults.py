@@ -97,6 +97,35 @@ def test_joint_states_stalling_mid_motion_ends_with_no_robot_state_and_the_arm_a
         assert abs(session.joints[-1][1] - latest).max() < 1e-6  # at rest
 
 
+def test_a_cancel_mid_motion_brings_the_arm_to_rest_and_the_score_is_still_reported(graph, tmp_path):
+    """~60 s: the motion is cancelled 5 s in; the executor answers CANCELED after its stop ramp."""
+    session, _, _, _ = graph
+    seen = []
+
+    def cancel_when_moving():
+        while not session.collecting:
+            time.sleep(0.05)
+        seen.append(session.joints_at(session.now_s()))
+        time.sleep(5.0)
+        seen.append(session.joints_at(session.now_s()))
+        session.cancel_motion.set()
+
+    thread = threading.Thread(target=cancel_when_moving, daemon=True)
+    thread.start()
+    summary = run_episode(session, RunTaskConfig(task="roll", seed=3), tmp_path / "cancel")
+    thread.join(timeout=10)
+    assert summary["execution"]["error_name"] == "CANCELED", summary["execution"]
+    assert abs(seen[1] - seen[0]).max() > 0.01  # cancelled while moving
+    score = summary["score"]
+    assert score["limit_violations"] == 0  # the stop ramp stayed within the limits
+    assert score["normalized_chamfer_decrease"] < 0.5  # reported, and well short of a full roll
+    with session._lock:
+        latest = session.joints[-1][1]
+    time.sleep(1.0)
+    with session._lock:
+        assert abs(session.joints[-1][1] - latest).max() < 1e-6  # at rest
+
+
 def test_a_killed_planner_fails_the_episode_at_once_and_a_restarted_one_serves_the_next(graph, tmp_path):
     """~130 s: the planner is killed (SIGKILL); the episode fails within seconds naming the lost server; a
     new planner process serves the next episode."""
