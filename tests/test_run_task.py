@@ -6,7 +6,7 @@ import json
 import subprocess
 import sys
 
-from rosbags.rosbag2 import Reader
+from toolgen_perception.bags import recording_info
 
 NCD_FLOOR = 0.6  # measured 0.80 and 0.82 (the scripted roll scores 0.90); a broken frame or plan scores ~0
 
@@ -29,10 +29,11 @@ def test_run_task_rolls_the_dough_from_the_cameras_through_toolgen_and_the_arm(t
     assert not score["diverged"]
     assert score["limit_violations"] == 0 and 0 < summary["worst_limit_ratio"] <= 1.0  # checked densely by the bridge
     assert (out / "episode.gif").stat().st_size > 10_000
-    with Reader(out / "recording") as bag:  # what `ros2 bag info` / Foxglove read
-        topics = {c.topic: c.msgtype for c in bag.connections}
-        counts = {c.topic: c.msgcount for c in bag.connections}
-    assert topics["joint_command"] == "sensor_msgs/msg/JointState" and counts["joint_command"] > 1000
-    assert topics["dough_cloud"] == "sensor_msgs/msg/PointCloud2" and counts["dough_cloud"] >= 2
-    assert topics["planned_tool_poses"] == "geometry_msgs/msg/PoseArray" and counts["planned_tool_poses"] == 1
-    assert {"joint_states", "tool_cloud", "dough_pose", "/goal_cloud", "/clock"} <= topics.keys()
+    info = recording_info(out / "recording", decode=True)  # read (and decoded) as Foxglove reads it
+    topics = {name: t["type"] for name, t in info["topics"].items()}
+    counts = {name: t["count"] for name, t in info["topics"].items()}
+    assert topics["/joint_command"] == "sensor_msgs/msg/JointState" and counts["/joint_command"] > 1000
+    assert topics["/dough_cloud"] == "sensor_msgs/msg/PointCloud2" and counts["/dough_cloud"] >= 2
+    assert topics["/planned_tool_poses"] == "geometry_msgs/msg/PoseArray" and counts["/planned_tool_poses"] == 1
+    assert topics["/tf"] == "tf2_msgs/msg/TFMessage" and counts["/tf"] == counts["/dough_pose"]  # the dough frame
+    assert {"/joint_states", "/tool_cloud", "/goal_cloud", "/clock"} <= topics.keys()

@@ -125,6 +125,16 @@ class Recorder:
                 self._bag.write_serialized(topic, msgtype, raw, timestamp_ns)
                 self.counts[topic] = self.counts.get(topic, 0) + 1
 
+    def write_dough_frame(self, pose_msg, timestamp_ns: int) -> None:
+        """The perceived dough frame as /tf (base -> dough): the goal cloud and the plan are in it."""
+        p, q = pose_msg.pose.position, pose_msg.pose.orientation
+        stamp = pose_msg.header.stamp.sec * 10**9 + pose_msg.header.stamp.nanosec
+        with self._lock:
+            if not self.closed:
+                self._bag.write_transform(pose_msg.header.frame_id, "dough", stamp, (p.x, p.y, p.z),
+                                          (q.x, q.y, q.z, q.w), timestamp_ns)  # fmt: skip
+                self.counts["/tf"] = self.counts.get("/tf", 0) + 1
+
     def close(self) -> None:
         with self._lock:
             if not self.closed:
@@ -185,10 +195,11 @@ class GraphSession:
 
         for topic, msg_type, qos in topics:
             msgtype = f"{msg_type.__module__.split('.')[0]}/msg/{msg_type.__name__}"
+            recorded_as = self.node.resolve_topic_name(topic)  # fully qualified, as `ros2 bag record` names it
 
-            def on_raw(raw, topic=topic, msg_type=msg_type, msgtype=msgtype):
+            def on_raw(raw, topic=topic, msg_type=msg_type, msgtype=msgtype, recorded_as=recorded_as):
                 if self.recorder is not None and (self._record_cameras or topic not in CAMERA_TOPICS):
-                    self.recorder.write(topic, msgtype, bytes(raw), self.node.get_clock().now().nanoseconds)
+                    self.recorder.write(recorded_as, msgtype, bytes(raw), self.node.get_clock().now().nanoseconds)
                 if topic in READ_TOPICS:  # the others are only recorded
                     self._on_message(topic, deserialize_message(bytes(raw), msg_type))
 
@@ -213,6 +224,8 @@ class GraphSession:
             elif topic == JOINT_STATES_TOPIC and len(msg.position) == 7:
                 self.joints.append((stamp_to_seconds(msg.header.stamp), np.asarray(msg.position, dtype=np.float64)))
                 del self.joints[:-1000]
+            elif topic == DOUGH_POSE_TOPIC and self.recorder is not None:
+                self.recorder.write_dough_frame(msg, self.node.get_clock().now().nanoseconds)
             elif topic == PERCEPTION_STATUS_TOPIC:
                 self.statuses.append(msg)
                 del self.statuses[:-200]
@@ -332,15 +345,22 @@ def _perceive(session: GraphSession, config: RunTaskConfig, reset_stamp_s: float
     with session._lock:
         dough_msg, tool_msg = session.latest[DOUGH_CLOUD_TOPIC], session.latest[TOOL_CLOUD_TOPIC]
         pose_msg, goal_msg = session.latest[DOUGH_POSE_TOPIC], session.latest[GOAL_CLOUD_TOPIC]
-        statuses = list(session.statuses)
     stamp = stamp_to_seconds(tool_msg.header.stamp)
+
+    def fusion_status() -> dict | None:  # perception_status of this fusion (published just after its clouds)
+        with session._lock:
+            values = [dict((kv.key, kv.value) for kv in s.values) for s in session.statuses]
+        return next((v for v in reversed(values) if abs(float(v.get("set_stamp", "nan")) - stamp) < 1e-6), None)
+
+    deadline = time.monotonic() + 2.0
+    while (status := fusion_status()) is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    status = status or {}
     dough_in_base = pose_to_matrix(pose_msg.pose, "dough_pose")
     tool_in_base = session.model.fk(session.joints_at(stamp)) @ pose_matrix(
         config.tool_in_flange[:3], config.tool_in_flange[3:]
     )
     dough_base, tool_base = cloud_to_numpy(dough_msg).points, cloud_to_numpy(tool_msg).points
-    values = [dict((kv.key, kv.value) for kv in s.values) for s in statuses]
-    status = next((v for v in reversed(values) if "set_stamp" in v and abs(float(v["set_stamp"]) - stamp) < 1e-6), {})
     return {
         "observation": in_frame(dough_base, dough_in_base),
         "tool": in_frame(tool_base, tool_in_base),

@@ -63,6 +63,9 @@ BUILTIN_GRAPHS: dict[str, tuple[NodeSpec, ...]] = {
     # The whole graph on the simulator: everyone on the bridge's /clock; perception reads the bridge's rig.
     # Four nodes share the CPU with the simulator: cameras at 1 Hz, a fusion every 2 s, one torch thread, and
     # simulated time at most half as fast as wall time, so that a starved executor does not fall behind /clock.
+    # In contact the simulator runs at 0.1-0.2 x real time, so 1 Hz simulated camera frames come up to 10 s apart
+    # in wall time: perception's camera timeout (wall time) is 15 s here; the bridge renders its cameras one after
+    # the other (the third up to 2 s after the first on this CPU), so a set waits up to 3 s for its late clouds.
     "sim": (
         NodeSpec(
             "sim_bridge",
@@ -80,7 +83,19 @@ BUILTIN_GRAPHS: dict[str, tuple[NodeSpec, ...]] = {
         NodeSpec(
             "perception",
             "toolgen_perception.node",
-            ("--ros-args", "-p", "rig:={run_dir}/rig.yaml", "-p", "use_sim_time:=true", "-p", "fuse_rate_hz:=0.5"),
+            (
+                "--ros-args",
+                "-p",
+                "rig:={run_dir}/rig.yaml",
+                "-p",
+                "use_sim_time:=true",
+                "-p",
+                "fuse_rate_hz:=0.5",
+                "-p",
+                "camera_timeout_s:=15.0",
+                "-p",
+                "max_wait_s:=3.0",
+            ),
         ),
         NodeSpec("planner", "toolgen_planner.node", ("--ros-args", "-p", "use_sim_time:=true", "-p", "threads:=1")),
         NodeSpec("executor", "toolgen_executor.node", ("--ros-args", "-p", "use_sim_time:=true")),

@@ -59,6 +59,9 @@ class IKConfig:
     # A waypoint whose solution moves a joint by more than this from the previous waypoint's is re-solved from
     # that one (0.3 rad in a 0.5 s step is about half the joints' speed at limit_scale 0.5).
     max_step_rad: float = 0.3
+    # Joints closer than this to a limit are moved away from it in the null space (limit_iterations steps).
+    limit_margin_rad: float = 0.15
+    limit_iterations: int = 30
 
     def __post_init__(self):
         check_range("position_tolerance_m", self.position_tolerance_m, 0.0, 0.1, low_inclusive=False)
@@ -68,14 +71,18 @@ class IKConfig:
         check_range("max_iterations", self.max_iterations, 1, 10000, integer=True)
         check_range("random_seed", self.random_seed, 0, integer=True)
         check_range("max_step_rad", self.max_step_rad, 0.0, 10.0, low_inclusive=False)
+        check_range("limit_margin_rad", self.limit_margin_rad, 0.0, 1.0)
+        check_range("limit_iterations", self.limit_iterations, 0, 1000, integer=True)
 
 
 @dataclass(frozen=True)
 class WorkspaceBox:
-    """Axis-aligned box [m] in the robot base frame that the tool origin and the flange must stay in (its
-    minimum z is the table top)."""
+    """Axis-aligned box [m] in the robot base frame that the tool origin and the flange must stay in. Its floor
+    is 5 mm under the table top (z = 0): a tool whose frame sits at its edge scoops or cuts with that edge on the
+    table, and the contact presses it a little (a Small scoop with spoon_deep was refused for its origin at
+    z = -0.0 m)."""
 
-    minimum: tuple[float, float, float] = (0.15, -0.6, 0.0)
+    minimum: tuple[float, float, float] = (0.15, -0.6, -0.005)
     maximum: tuple[float, float, float] = (0.85, 0.6, 0.8)
 
     def __post_init__(self):

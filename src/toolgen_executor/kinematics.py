@@ -96,7 +96,8 @@ class PandaKinematics(PandaModel):
         All waypoints are solved in one batch from `num_seeds` starts around `q_seed`; then, walking along
         the waypoints, the converged solution closest to the previous waypoint's is taken (so consecutive
         solutions stay on one branch). Waypoints without such a solution, or whose closest one moves a joint by
-        more than `max_step_rad` from the previous waypoint's, are re-solved seeded from that solution.
+        more than `max_step_rad` from the previous waypoint's, are re-solved seeded from that solution. Last,
+        joints near a limit are moved away from it in the null space (`away_from_limits`).
         Solutions respect the joint limits. Never clips silently: check `reachable`, or use `solve_ik_strict`.
         Waypoints are solved IK_CHUNK at a time; `should_stop()` is asked before each chunk and each retry, and
         True raises PlanningStopped.
@@ -129,6 +130,7 @@ class PandaKinematics(PandaModel):
             distance = np.linalg.norm(candidates - previous, axis=1) + np.where(ok, 0.0, 1e6)
             chosen[i] = candidates[int(np.argmin(distance))]
             previous = chosen[i]
+        chosen = self.away_from_limits(chosen, targets, config)
         position, rotation = self.pose_errors(chosen, targets)
         reachable = (
             (position <= config.position_tolerance_m * 1.0001)
@@ -136,6 +138,31 @@ class PandaKinematics(PandaModel):
             & within_limits(chosen)
         )
         return IKResult(q=chosen, position_error=position, rotation_error=rotation, reachable=reachable)
+
+    def away_from_limits(self, q: np.ndarray, targets: np.ndarray, config: IKConfig) -> np.ndarray:
+        """Move joints closer than `limit_margin_rad` to a limit back towards it in the arm's null space, keeping
+        the end-link poses `targets` (N, 4, 4) (`limit_iterations` projected steps, each with a pseudo-inverse
+        pose correction). The solver leaves solutions pinned at a limit where the path winds a joint towards it,
+        and the smoothed motion between two such waypoints then overshoots the limit."""
+        from scipy.spatial.transform import Rotation
+
+        q = np.array(q, dtype=np.float64)
+        margin = config.limit_margin_rad
+        for _ in range(config.limit_iterations):
+            below, above = q - Q_MIN, Q_MAX - q
+            push = np.where(below < margin, margin - below, 0.0) - np.where(above < margin, margin - above, 0.0)
+            if not push.any():
+                break
+            J = self.jacobian(q)
+            J_pinv = np.linalg.pinv(J)
+            null = np.eye(7)[None] - J_pinv @ J
+            T = self.fk(q)
+            error = np.concatenate([
+                targets[:, :3, 3] - T[:, :3, 3],
+                Rotation.from_matrix(targets[:, :3, :3] @ T[:, :3, :3].transpose(0, 2, 1)).as_rotvec(),
+            ], axis=1)  # fmt: skip
+            q = q + 0.5 * np.einsum("nij,nj->ni", null, push) + np.einsum("nij,nj->ni", J_pinv, error)
+        return q
 
     def solve_ik_strict(self, targets, q_seed, config: IKConfig | None = None, should_stop=None) -> np.ndarray:
         """solve_ik, raising UnreachableError (with indices and residuals) unless every waypoint is reachable."""

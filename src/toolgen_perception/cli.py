@@ -1,4 +1,4 @@
-"""Perception's subcommands: `toolgen perceive`, `toolgen clouds publish|record`, `toolgen bench perception`
+"""Perception's subcommands: `toolgen perceive`, `toolgen clouds publish|record|info`, `toolgen bench perception`
 and `toolgen bench perception-node`."""
 
 from __future__ import annotations
@@ -31,6 +31,13 @@ def _cmd_perceive(args) -> int:
     return EXIT_OK
 
 
+def _cmd_clouds_info(args) -> int:
+    from toolgen_perception.bags import recording_info
+
+    print(json.dumps(recording_info(args.bag, decode=args.decode), indent=2))
+    return EXIT_OK
+
+
 def _bench_perception(args) -> dict:
     from toolgen_perception.offline import run_benchmark
 
@@ -59,6 +66,11 @@ def register(commands, bench) -> None:
         ("record", "record PointCloud2 topics into a rosbag2 (MCAP) folder"),
     ):
         clouds_commands.add_parser(name, help=f"{summary} (options: toolgen clouds {name} --help)", add_help=False)
+    p = clouds_commands.add_parser("info", help="list a rosbag2 MCAP recording's topics, types, counts and duration "
+                                   "(JSON), read as Foxglove reads it")  # fmt: skip
+    p.add_argument("bag", help="the recording folder (or its .mcap file)")
+    p.add_argument("--decode", action="store_true", help="also decode every message from the file's own schemas")
+    p.set_defaults(func=_cmd_clouds_info)
 
     p = add_benchmark(bench, "perception", "the fusion pipeline on a synthetic three-camera scene", _bench_perception)
     p.add_argument("--repeats", type=int, default=3, help="timed runs (at least 3)")

@@ -63,6 +63,22 @@ def test_ik_keeps_the_branch_past_a_singularity(kin):
     assert np.abs(np.diff(jumping.q, axis=0)).max() > 1.0
 
 
+def test_ik_moves_joints_pinned_at_a_limit_back_in_the_null_space(kin):
+    # The poses of a path winding joint 5 0.1 rad past its limit: the solver pins the joint at the limit (a Large
+    # scoop plan did, and its smoothed motion overshot the limit by 6 mrad); the null-space step frees it.
+    q_from = np.array([0.3, -0.3, 0.2, -2.0, 2.3, 1.8, 0.5])
+    q_to = q_from.copy()
+    q_to[4] = Q_MAX[4] + 0.1
+    targets = kin.fk(q_from + np.linspace(0, 1, 30)[:, None] * (q_to - q_from))
+    pinned = kin.solve_ik(targets, q_from, IKConfig(limit_iterations=0))
+    freed = kin.solve_ik(targets, q_from)
+    assert pinned.reachable.all() and freed.reachable.all()
+    assert np.minimum(pinned.q - Q_MIN, Q_MAX - pinned.q).min() < 0.005
+    assert np.minimum(freed.q - Q_MIN, Q_MAX - freed.q).min() > 0.025
+    smoothed = smooth_waypoints(freed.q, q_from, SmoothingConfig())
+    assert ((smoothed.q >= Q_MIN) & (smoothed.q <= Q_MAX)).all()
+
+
 def test_unreachable_waypoint_is_reported_by_index(kin):
     targets = kin.fk(np.repeat(Q_READY[None], 5, axis=0))
     targets[3, :3, 3] = [1.5, 0.0, 0.5]  # 1.5 m away: beyond the Panda's 0.855 m reach

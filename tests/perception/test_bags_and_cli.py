@@ -41,6 +41,29 @@ def test_bag_round_trip_and_errors(tmp_path):
         CloudBagWriter(tmp_path / "bag")
 
 
+def test_clouds_info_lists_a_recording_decoded_from_its_own_schemas(tmp_path):
+    writer = CloudBagWriter(tmp_path / "bag")
+    writer.write("/goal_cloud", numpy_to_cloud(np.zeros((5, 3), np.float32), "dough"), 1_000_000_000)
+    writer.write_transform("panda_link0", "dough", 2_000_000_000, (0.45, 0.0, 0.0), (0, 0, 0, 1), 2_500_000_000)
+    writer.close()
+    proc = run_cli("clouds", "info", str(tmp_path / "bag"), "--decode")
+    assert proc.returncode == 0, proc.stderr
+    info = json.loads(proc.stdout)
+    assert info["profile"] == "ros2" and info["messages"] == 2 and info["duration_s"] == pytest.approx(1.5)
+    assert info["topics"] == {"/goal_cloud": {"type": "sensor_msgs/msg/PointCloud2", "count": 1},
+                              "/tf": {"type": "tf2_msgs/msg/TFMessage", "count": 1}}  # fmt: skip
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with open(info["file"], "rb") as f:  # the transform, as a viewer without ROS packages decodes it
+        (_, _, _, tf), = make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages("/tf")  # fmt: skip
+    assert tf.transforms[0].child_frame_id == "dough" and tf.transforms[0].transform.translation.x == 0.45
+    (tmp_path / "junk.mcap").write_bytes(b"not an mcap file")
+    for path, error in ((tmp_path / "missing", "no MCAP recording"), (tmp_path / "junk.mcap", "cannot read")):
+        proc = run_cli("clouds", "info", str(path))
+        assert proc.returncode == 2 and error in proc.stderr
+
+
 def test_record_then_publish_from_the_bag(tmp_path):
     goal = np.random.default_rng(1).uniform(-0.05, 0.05, (2000, 3)).astype(np.float32)
     np.save(tmp_path / "goal.npy", goal)
