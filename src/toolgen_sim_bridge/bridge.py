@@ -2,9 +2,13 @@
 
 Frames: `panda_link0` (the robot base, z up) and the simulator's world (z up, table at z = 0) differ by a
 translation only: the world's origin sits at `world_in_base` (the table, and the cameras on it, stay put;
-the dough frame, its centroid projected onto the table, lands where each sampled dough settles). The tool
-is rigidly attached to the flange by the grasp `tool_in_flange`; its pose is FK(q) @ tool_in_flange. The
-tool starts where the arm holds it at `q_start` (the arm parks it: the task's own parked pose is not used):
+the dough frame, its centroid projected onto the table, lands where each sampled dough settles). The arm holds
+the tool rigidly: the grasp `tool_in_flange` is the held frame in the flange. The held frame is the tool's own
+frame, unless that frame's origin lies off the tool (more than `held_origin_m` outside its surface, as the
+bounding-box corner of a library tool in its modeller frame, or a bowl's centre): such a tool is held at its
+surface point nearest that origin, axes as its frame's, so that the executor's checks of the held frame (above
+the table, in the workspace) hold for the tool itself (a user's mesh is held at its frame). The tool starts where
+the arm holds it at `q_start` (the arm parks it: the task's own parked pose is not used):
 beside the dough, 20 cm up, where the three cameras see it; a tool that sticks out of the cameras' box there
 (a long one held at its end) is turned about the flange axis by 90, -90 or 180 deg until it fits.
 `random_initial_pose` draws the start configuration around that one among those that keep the whole tool in
@@ -49,6 +53,7 @@ class BridgeConfig:
     # Where a (random) start may put the tool: inside the cameras' box above the table, clear of the dough.
     start_box_m: tuple[tuple[float, ...], tuple[float, ...]] = ((-0.4, -0.4, 0.05), (0.4, 0.4, 0.6))
     start_clearance_m: float = 0.05  # from the dough's bounding box
+    held_origin_m: float = 0.01  # a library tool whose frame's origin is this far outside it is held elsewhere
     arm: ArmConfig = field(default_factory=ArmConfig)
     cameras: CameraRigConfig = field(default_factory=CameraRigConfig)
 
@@ -58,6 +63,7 @@ class BridgeConfig:
         check_range("max_steps_per_period", self.max_steps_per_period, 1, 1000, integer=True)
         check_range("contact_margin_m", self.contact_margin_m, 0.0, 1.0)
         check_range("random_start_rad", self.random_start_rad, 0.0, 1.0)
+        check_range("held_origin_m", self.held_origin_m, 0.0, 1.0)
         pose_matrix(self.tool_in_flange[:3], self.tool_in_flange[3:])  # raises on a bad grasp
 
 
@@ -120,6 +126,7 @@ class SimBridgeCore:
             training = load_library_tool(instance.tool_name, resolution=sim_config.sdf_resolution)
             goal = simulate(self.sim, instance, training, scripted_actions(instance, HORIZON))[0][-1]
         self.tool = tool
+        self.tool_frame_in_flange = self.grasp @ (np.eye(4) if mesh is not None else self._tool_in_held(tool))
         settle(self.sim, instance, tool)
         particles = self.sim.particles()[0]
         world_in_base = np.eye(4)
@@ -133,6 +140,13 @@ class SimBridgeCore:
         self._since_update = 0.0
         return self.episode
 
+    def _tool_in_held(self, tool) -> np.ndarray:
+        """The tool's frame in the frame the arm holds (see the module docstring): identity, or a translation."""
+        offset = np.eye(4)
+        if tool.signed_distance(np.zeros((1, 3)))[0] > self.config.held_origin_m:
+            offset[:3, 3] = -tool.points[int(np.argmin(np.linalg.norm(tool.points, axis=1)))]
+        return offset
+
     def _start_configuration(self, particles: np.ndarray, world_in_base: np.ndarray, seed: int | None) -> np.ndarray:
         """q_start, turned about the flange axis until the tool fits (`start_box_m`, clear of the dough), or (seed
         given) a seeded draw around that one which fits too (rejection sampling)."""
@@ -142,7 +156,7 @@ class SimBridgeCore:
         to_world = np.linalg.inv(world_in_base)
 
         def acceptable(q):
-            T = to_world @ self.model.fk(q) @ self.grasp
+            T = to_world @ self.model.fk(q) @ self.tool_frame_in_flange
             points = self.tool.points @ T[:3, :3].T + T[:3, 3]
             inside = np.all((points >= box_lo) & (points <= box_hi))
             return inside and not np.all((points >= dough_lo) & (points <= dough_hi), axis=1).any()
@@ -169,7 +183,7 @@ class SimBridgeCore:
     # ---- poses ----------------------------------------------------------------------------------
     def arm_tool_world(self) -> np.ndarray:
         """(4, 4) pose of the tool held by the arm, in the simulator's world."""
-        return np.linalg.inv(self.episode.world_in_base) @ self.model.fk(self.arm.q) @ self.grasp
+        return np.linalg.inv(self.episode.world_in_base) @ self.model.fk(self.arm.q) @ self.tool_frame_in_flange
 
     def dough_in_base(self) -> np.ndarray:
         frame = dough_frame(self.sim.particles()[0])

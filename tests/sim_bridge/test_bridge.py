@@ -85,3 +85,16 @@ def test_a_long_tool_held_at_its_end_is_parked_turned_about_the_flange_and_in_vi
     low, high = (np.asarray(b) for b in BridgeConfig().start_box_m)
     assert np.all((points >= low) & (points <= high))
     assert all((v.labels == 2).sum() > 100 for v in bridge.camera_views())  # each camera sees the tool
+
+
+def test_a_tool_whose_frame_lies_off_it_is_held_on_its_surface(bridge):
+    # spoon_deep's modeller frame sits at its bounding-box corner, in the air: held there, the executor's checks of
+    # the held frame (above the table) said nothing about the spoon. The bridge holds it at its nearest point.
+    bridge.reset("roll", goal_seed=0, tool_name="spoon_deep")
+    offset = np.linalg.inv(bridge.grasp) @ bridge.tool_frame_in_flange  # the tool's frame in the held frame
+    np.testing.assert_allclose(offset[:3, :3], np.eye(3), atol=1e-12)
+    held_in_tool = -offset[:3, 3]
+    assert np.linalg.norm(held_in_tool) > 0.01  # moved off the corner ...
+    assert np.linalg.norm(bridge.tool.points - held_in_tool, axis=1).min() < 1e-6  # ... onto a point of the spoon
+    bridge.reset("roll", goal_seed=0)
+    np.testing.assert_allclose(bridge.tool_frame_in_flange, bridge.grasp)  # pin_plain is held at its own frame
