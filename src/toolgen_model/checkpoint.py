@@ -1,5 +1,6 @@
-"""The checkpoint format: one torch file with a schema version, the model config, the weights and metadata
-(training config, data, validation figures). `load_model` validates everything and names what is wrong."""
+"""The checkpoint format: one torch file with a schema version, the network it holds ("toolgen": ToolGenNet, or
+"baselines": BaselineNet; files without the field hold ToolGen), its config, the weights and metadata (training
+config, data, validation figures). `load_model` validates everything and names what is wrong."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ from pathlib import Path
 import torch
 
 from toolgen_common.validation import ConfigError
-from toolgen_model.config import ModelConfig
+from toolgen_model.baselines import BaselineNet
+from toolgen_model.config import BaselineConfig, ModelConfig
 from toolgen_model.networks import ToolGenNet
 
 FORMAT = "toolgen-model"
@@ -20,13 +22,21 @@ class CheckpointError(ValueError):
     """A weights file is missing, unreadable, of another format or version, or does not fit the model."""
 
 
-def save_model(path: str | Path, net: ToolGenNet, metadata: dict, extra: dict | None = None) -> Path:
+NETWORK_CLASSES = {"toolgen": (ToolGenNet, ModelConfig), "baselines": (BaselineNet, BaselineConfig)}
+
+
+def network_name(net) -> str:
+    return next(name for name, (cls, _) in NETWORK_CLASSES.items() if isinstance(net, cls))
+
+
+def save_model(path: str | Path, net: ToolGenNet | BaselineNet, metadata: dict, extra: dict | None = None) -> Path:
     """Write atomically: a half-written file never carries the final name."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     payload = {
         "format": FORMAT,
         "schema_version": SCHEMA_VERSION,
+        "network": network_name(net),
         "model_config": net.config.to_dict(),
         "state_dict": net.state_dict(),
         "metadata": metadata,
@@ -58,14 +68,19 @@ def read_checkpoint(path: str | Path) -> dict:
     return payload
 
 
-def load_model(path: str | Path) -> tuple[ToolGenNet, dict]:
-    """(network in eval mode, metadata) from a checkpoint; raises CheckpointError naming the problem."""
+def load_model(path: str | Path, network: str = "toolgen") -> tuple[ToolGenNet | BaselineNet, dict]:
+    """(network in eval mode, metadata) from a checkpoint holding `network`; raises CheckpointError naming the
+    problem."""
     payload = read_checkpoint(path)
+    held = payload.get("network", "toolgen")
+    if held != network:
+        raise CheckpointError(f"{path}: holds the {held!r} networks, not {network!r}")
+    net_class, config_class = NETWORK_CLASSES[network]
     try:
-        config = ModelConfig.from_dict(payload["model_config"])
+        config = config_class.from_dict(payload["model_config"])
     except (ConfigError, TypeError) as exc:
         raise CheckpointError(f"{path}: invalid model config ({exc})") from exc
-    net = ToolGenNet(config)
+    net = net_class(config)
     try:
         net.load_state_dict(payload["state_dict"])
     except (RuntimeError, KeyError) as exc:

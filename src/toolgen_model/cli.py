@@ -1,16 +1,19 @@
-"""The model's subcommand: `toolgen train`."""
+"""The model's subcommand: `toolgen train` (ToolGen's networks, or with `--network baselines` the learned
+baselines)."""
 
 from __future__ import annotations
 
 import json
 
 from toolgen_common.cli_support import EXIT_OK, config_default
-from toolgen_model.config import TrainConfig
+from toolgen_model.config import NETWORKS, TrainConfig
 
 
-def load_configs(path: str | None, epochs: int | None, time_limit_min: float | None, seed: int | None):
-    """(ModelConfig, TrainConfig) from a YAML/JSON file {model: {...}, train: {...}} and the flags."""
-    from toolgen_model.config import ModelConfig
+def load_configs(path: str | None, epochs: int | None, time_limit_min: float | None, seed: int | None,
+                 network: str = "toolgen"):  # fmt: skip
+    """(ModelConfig or BaselineConfig, TrainConfig) from a YAML/JSON file {model: {...}, train: {...}} and the
+    flags."""
+    from toolgen_model.config import BaselineConfig, ModelConfig
 
     values: dict = {}
     if path:
@@ -25,14 +28,16 @@ def load_configs(path: str | None, epochs: int | None, time_limit_min: float | N
     for name, value in (("epochs", epochs), ("time_limit_min", time_limit_min), ("seed", seed)):
         if value is not None:
             train[name] = value
-    return ModelConfig.from_dict(values.get("model") or {}), TrainConfig.from_dict(train)
+    model_class = ModelConfig if network == "toolgen" else BaselineConfig
+    return model_class.from_dict(values.get("model") or {}), TrainConfig.from_dict(train)
 
 
 def _cmd_train(args) -> int:
     from toolgen_model.training import train
 
-    model_config, train_config = load_configs(args.config, args.epochs, args.time_limit_min, args.seed)
-    run = train(args.data, args.out, model_config, train_config, resume=args.resume, init=args.init)
+    model_config, train_config = load_configs(args.config, args.epochs, args.time_limit_min, args.seed, args.network)
+    run = train(args.data, args.out, model_config, train_config, resume=args.resume, init=args.init,
+                network=args.network)  # fmt: skip
     report = {"out": str(run.out), "minutes": round(run.minutes, 1), "epochs": len(run.history), "best": run.best}
     if args.ship:
         from toolgen_model.model_card import ship
@@ -44,7 +49,10 @@ def _cmd_train(args) -> int:
 
 
 def register(commands, bench) -> None:
-    p = commands.add_parser("train", help="train G_reset, G_path and D_score on a demo dataset (resumable)")
+    p = commands.add_parser("train", help="train G_reset, G_path and D_score (or the baselines) on a demo dataset "
+                            "(resumable)")  # fmt: skip
+    p.add_argument("--network", choices=NETWORKS, default="toolgen",
+                   help="toolgen: G_reset, G_path, D_score; baselines: BC-E2E, BC-Joint, BC-Latent")  # fmt: skip
     p.add_argument("--data", required=True, help="dataset folder of `toolgen demos generate` (with manifest.json)")
     p.add_argument("--out", required=True, help="run folder: model.pt, last.pt, history.json, curves.png")
     p.add_argument("--config", help="YAML/JSON with 'model' and 'train' sections (toolgen_model/config.py)")

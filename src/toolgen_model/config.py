@@ -58,6 +58,25 @@ class ModelConfig(_DictConfig):
 
 
 @dataclass(frozen=True)
+class BaselineConfig(_DictConfig):
+    """Sizes of the baselines' networks (toolgen_model.baselines): ToolGen's cloud sizes and scene encoder."""
+
+    horizon: int = HORIZON
+    dough_points: int = 512
+    goal_points: int = 512
+    tool_points: int = 256
+    scene_width: int = 256  # global feature of [dough, goal, tool] (PointNet++ SSG)
+    hidden_width: int = 256  # the regression heads
+
+    def __post_init__(self):
+        for f in fields(self):
+            check_range(f.name, getattr(self, f.name), 1, 100000, integer=True)
+
+
+NETWORKS = ("toolgen", "baselines")  # what a checkpoint holds: ToolGenNet (ModelConfig) or BaselineNet
+
+
+@dataclass(frozen=True)
 class TrainConfig(_DictConfig):
     """Training schedule and augmentation. An epoch is one pass over the training demos."""
 

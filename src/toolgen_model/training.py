@@ -1,4 +1,5 @@
-"""Training of the three networks together from a demo dataset, resumable.
+"""Training from a demo dataset, resumable: ToolGen's three networks together ("toolgen"), or the three learned
+baselines together ("baselines", toolgen_model.baselines).
 
 Run folder: last.pt (weights + optimiser + generator + history, written every `checkpoint_every` epochs),
 model.pt (the best weights by validation Chamfer, a model checkpoint the planner loads), history.json (per-epoch
@@ -12,14 +13,16 @@ import math
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 
 from toolgen_common.dataset import load_dataset, load_manifest
+from toolgen_model.baselines import BaselineNet, baseline_losses, baseline_metrics, figure_of_merit, make_baseline_batch
 from toolgen_model.checkpoint import CheckpointError, read_checkpoint, save_model
-from toolgen_model.config import ModelConfig, TrainConfig
+from toolgen_model.config import BaselineConfig, ModelConfig, TrainConfig
 from toolgen_model.data import DemoTensors, demo_tensors, make_batch
 from toolgen_model.losses import losses, validation_metrics
 from toolgen_model.networks import ToolGenNet
@@ -44,15 +47,39 @@ def git_commit() -> str:
         return "unknown"
 
 
-def validate(net: ToolGenNet, data: DemoTensors, train: TrainConfig) -> dict[str, float]:
+@dataclass(frozen=True)
+class Family:
+    """What `train` needs to know of a network: its class, batches, losses ('total' is minimised), validation
+    metrics on an unaugmented batch, and the figure the best checkpoint minimises."""
+
+    net: type
+    batch: Callable  # (data, index, config, train config or None, generator) -> batch
+    losses: Callable  # (net, batch, train config, generator) -> {name: tensor, 'total': tensor}
+    metrics: Callable  # (net, batch, data, generator) -> {name: float}
+    figure: Callable  # metrics -> float
+
+
+def _toolgen_metrics(net, batch, data, g):
+    return validation_metrics(net, batch, data.tool_steps[:, 0], data.tool_steps[:, 1:], g)
+
+
+FAMILIES = {
+    "toolgen": Family(ToolGenNet, make_batch, losses, _toolgen_metrics,
+                      lambda m: m["reset_chamfer_mm"] + m["path_chamfer_mm"]),
+    "baselines": Family(BaselineNet, make_baseline_batch, baseline_losses,
+                        lambda net, batch, data, g: baseline_metrics(net, batch), figure_of_merit),
+}  # fmt: skip
+
+
+def validate(net, data: DemoTensors, train: TrainConfig, family: Family) -> dict[str, float]:
     """Validation losses (unaugmented) and metrics on every demo of `data`, with a fixed generator."""
     g = torch.Generator().manual_seed(VALIDATION_SEED)
     net.eval()
     index = torch.arange(len(data))
-    batch = make_batch(data, index, net.config, None, g)
+    batch = family.batch(data, index, net.config, None, g)
     with torch.no_grad():
-        values = {f"val_{k}": float(v) for k, v in losses(net, batch, train, g).items()}
-    values |= validation_metrics(net, batch, data.tool_steps[:, 0], data.tool_steps[:, 1:], g)
+        values = {f"val_{k}": float(v) for k, v in family.losses(net, batch, train, g).items()}
+        values |= family.metrics(net, batch, data, g)
     net.train()
     return values
 
@@ -65,25 +92,27 @@ def _learning_rate(train: TrainConfig, step: int, total: int) -> float:
 
 
 def plot_curves(history: list[dict], path: Path) -> None:
+    """Losses (train and validation), validation errors [mm] and accuracies over the epochs."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     epochs = [h["epoch"] for h in history]
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
-    for key in ("reset", "centre", "score", "path"):
-        axes[0].plot(epochs, [h[key] for h in history], label=f"train {key}")
+    terms = [k for k in history[0] if k not in ("epoch", "elapsed_s", "lr", "total")]
     val = [h for h in history if "val_total" in h]
-    for key in ("reset", "centre", "score", "path"):
+    metrics = [k for k in (val[-1] if val else {}) if not k.startswith("val_")]
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    for key in terms:
+        axes[0].plot(epochs, [h[key] for h in history], label=f"train {key}")
         axes[0].plot([h["epoch"] for h in val], [h[f"val_{key}"] for h in val], "--", label=f"val {key}")
     axes[0].set_yscale("log")
     axes[0].set_title("losses")
-    for key in ("reset_chamfer_mm", "path_chamfer_mm"):
-        axes[1].plot([h["epoch"] for h in val], [h[key] for h in val], "o-", label=key)
-    axes[1].set_title("validation Chamfer [mm]")
-    axes[2].plot([h["epoch"] for h in val], [h["score_accuracy"] for h in val], "o-")
-    axes[2].set_title("D_score accuracy (validation)")
+    errors, accuracies = [k for k in metrics if k.endswith("_mm")], [k for k in metrics if not k.endswith("_mm")]
+    for ax, keys, title in ((axes[1], errors, "validation error [mm]"), (axes[2], accuracies, "validation accuracy")):
+        for key in keys:
+            ax.plot([h["epoch"] for h in val], [h[key] for h in val], "o-", label=key)
+        ax.set_title(title)
     for ax in axes:
         ax.set_xlabel("epoch")
         if ax.get_legend_handles_labels()[0]:
@@ -96,17 +125,21 @@ def plot_curves(history: list[dict], path: Path) -> None:
 def train(
     data_dir: str | Path,
     out_dir: str | Path,
-    model_config: ModelConfig | None = None,
+    model_config: ModelConfig | BaselineConfig | None = None,
     train_config: TrainConfig | None = None,
     resume: bool = False,
     log=None,
     init: str | Path | None = None,
+    network: str = "toolgen",
 ) -> TrainingRun:
-    """Train on the 'train' split of `data_dir`, validate on its 'test' split; see the module docstring.
-    init: a model checkpoint (same ModelConfig) whose weights start a new run (fine-tuning with a new schedule);
-    ignored when resuming from last.pt."""
+    """Train `network` ("toolgen": model_config a ModelConfig, or "baselines": a BaselineConfig) on the 'train'
+    split of `data_dir`, validate on its 'test' split; see the module docstring.
+    init: a model checkpoint (same network and config) whose weights start a new run (fine-tuning with a new
+    schedule); ignored when resuming from last.pt."""
+    family = FAMILIES[network]
     log = log or (lambda line: print(line, file=sys.stderr, flush=True))
-    model_config, train_config = model_config or ModelConfig(), train_config or TrainConfig()
+    model_config = model_config or (ModelConfig() if network == "toolgen" else BaselineConfig())
+    train_config = train_config or TrainConfig()
     out = Path(out_dir)
     last_path = out / "last.pt"
     torch.set_num_threads(train_config.threads)
@@ -116,7 +149,7 @@ def train(
     val_data = demo_tensors(val_demos, data.tool_names) if val_demos else None
 
     torch.manual_seed(train_config.seed)
-    net = ToolGenNet(model_config)
+    net = family.net(model_config)
     optimiser = torch.optim.AdamW(net.parameters(), lr=train_config.learning_rate,
                                   weight_decay=train_config.weight_decay)  # fmt: skip
     g = torch.Generator().manual_seed(train_config.seed)
@@ -127,7 +160,8 @@ def train(
         state = read_checkpoint(last_path)
         same = {k: v for k, v in train_config.to_dict().items() if k != "time_limit_min"}
         if (
-            state["model_config"] != model_config.to_dict()
+            state.get("network", "toolgen") != network
+            or state["model_config"] != model_config.to_dict()
             or {k: v for k, v in state["train_config"].items() if k != "time_limit_min"} != same
         ):
             raise CheckpointError(f"{last_path}: was trained with other configs; resume with the same ones")
@@ -143,7 +177,7 @@ def train(
             log(f"[train] nothing to resume in {out}; starting")
         if init is not None:
             initial = read_checkpoint(init)
-            if initial["model_config"] != model_config.to_dict():
+            if initial.get("network", "toolgen") != network or initial["model_config"] != model_config.to_dict():
                 raise CheckpointError(f"{init}: its model config differs from this run's; cannot start from it")
             net.load_state_dict(initial["state_dict"])
             origin = {"path": str(init), "metadata": initial["metadata"]}
@@ -175,9 +209,9 @@ def train(
             step = epoch * steps_per_epoch + k
             for group in optimiser.param_groups:
                 group["lr"] = _learning_rate(train_config, step, total_steps)
-            batch = make_batch(data, order[k * train_config.batch_size : (k + 1) * train_config.batch_size],
-                               model_config, train_config, g)  # fmt: skip
-            terms = losses(net, batch, train_config, g)
+            batch = family.batch(data, order[k * train_config.batch_size : (k + 1) * train_config.batch_size],
+                                 model_config, train_config, g)  # fmt: skip
+            terms = family.losses(net, batch, train_config, g)
             optimiser.zero_grad(set_to_none=True)
             terms["total"].backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
@@ -190,9 +224,8 @@ def train(
         last_epoch = epoch + 1 == train_config.epochs
         out_of_time = train_config.time_limit_min > 0 and elapsed > 60 * train_config.time_limit_min
         if val_data is not None and ((epoch + 1) % train_config.validate_every == 0 or last_epoch or out_of_time):
-            record |= validate(net, val_data, train_config)
-            figure = record["reset_chamfer_mm"] + record["path_chamfer_mm"]
-            if best is None or figure < best["reset_chamfer_mm"] + best["path_chamfer_mm"]:
+            record |= validate(net, val_data, train_config, family)
+            if best is None or family.figure(record) < family.figure(best):
                 best = dict(record)
                 minutes = elapsed / 60
                 progress = {"epochs_done": epoch + 1, "steps_done": (epoch + 1) * steps_per_epoch, "minutes": minutes,
