@@ -5,7 +5,7 @@ VENV := $(CURDIR)/.venv
 # Keep DDS discovery on this machine unless the caller chose otherwise.
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
-.PHONY: setup demo test test-slow test-ray lint clean demos train examples
+.PHONY: setup demo test test-slow test-ray lint clean demos train train-baselines examples
 
 setup:
 	@bash scripts/setup.sh
@@ -37,6 +37,11 @@ train: setup
 	$(VENV)/bin/toolgen train --data datasets/demos --out runs/toolgen --config data/weights/toolgen_train.yaml --resume
 	$(VENV)/bin/toolgen train --data datasets/demos --out runs/toolgen_finetune --config data/weights/toolgen_finetune.yaml \
 		--init runs/toolgen/model.pt --resume --ship data/weights/toolgen.pt
+
+# The shipped baselines (BC-E2E, BC-Joint, BC-Latent) from the same dataset; resumable.
+train-baselines: setup
+	$(VENV)/bin/toolgen train --network baselines --data datasets/demos --out runs/baselines \
+		--config data/weights/baselines_train.yaml --resume --ship data/weights/baselines.pt
 
 examples: setup
 	$(VENV)/bin/toolgen demos examples datasets/demos --out data/examples

@@ -553,10 +553,12 @@ def _run_stages(session: GraphSession, config: RunTaskConfig, out: Path, summary
 
 def start_sim_graph(log_path: Path) -> tuple[subprocess.Popen, object]:
     """`toolgen launch sim` in its own process on a private loopback domain (set in os.environ for this
-    process's client node too); returns the launcher and the domain lease (keep it until the graph stops)."""
+    process's client node too); returns the launcher and the domain lease (keep it until the graph stops). The
+    domain is always a freshly leased one, never an inherited ROS_DOMAIN_ID: on that domain other nodes may run
+    (a robot's executor, or a graph that has just stopped and whose endpoints DDS still remembers)."""
     from toolgen_common.ros_env import localhost_ros_env
 
-    env, lease = localhost_ros_env()
+    env, lease = localhost_ros_env({k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"})
     os.environ.update(env)
     log_path.parent.mkdir(parents=True, exist_ok=True)
     with open(log_path, "wb") as log:

@@ -1,4 +1,5 @@
-"""`toolgen eval`: the paper's protocol for the methods available so far (ToolGen and the scripted skill)."""
+"""`toolgen eval`: the paper's protocol: ToolGen, its two reset ablations, the learned baselines and the scripted
+skill, on the training tools (parked at their reset orientation or at random poses) and on novel tools."""
 
 from __future__ import annotations
 
@@ -13,7 +14,8 @@ def _cmd_eval(args) -> int:
     from toolgen_eval.runner import evaluate
 
     config = EvalConfig(goals_per_tool=args.goals_per_tool, reset_samples=args.samples)
-    summary = evaluate(args.methods, args.settings, args.tasks, args.out, config, args.workers, args.weights)
+    summary = evaluate(args.methods, args.settings, args.tasks, args.out, config, args.workers, args.weights,
+                       args.baseline_weights)  # fmt: skip
     print(json.dumps(summary["summary"], indent=1))
     return EXIT_OK
 
@@ -27,6 +29,7 @@ def register(commands, bench) -> None:
     p.add_argument("--samples", type=int, default=config_default(EvalConfig, "reset_samples"),
                    help="ToolGen's G_reset samples per plan")  # fmt: skip
     p.add_argument("--weights", help="ToolGen checkpoint (default: the shipped weights)")
+    p.add_argument("--baseline-weights", help="the baselines' checkpoint (default: data/weights/baselines.pt)")
     p.add_argument("--workers", type=int, default=1, help="episode processes (each uses 2 / workers threads)")
     p.add_argument("--out", required=True, help="results folder: episodes.jsonl, summary.json")
     p.set_defaults(func=_cmd_eval)

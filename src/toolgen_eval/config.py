@@ -2,14 +2,28 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
+from pathlib import Path
 
 from toolgen_common.dataset import TEST_SHARE
 from toolgen_common.validation import check_choice, check_range
 
-METHODS = ("toolgen", "scripted")
-SETTINGS = ("train", "random-pose")  # training tools parked at their reset orientation / at random poses
+METHODS = ("toolgen", "toolgen-reset-bc-latent", "toolgen-reset-tfn-traj", "bc-e2e", "bc-joint", "bc-latent",
+           "tfn-traj", "scripted")  # fmt: skip
+NEEDS_TOOLGEN = ("toolgen", "toolgen-reset-bc-latent", "toolgen-reset-tfn-traj", "tfn-traj")
+# train: training tools parked above the dough in their reset orientation; random-pose: parked at random poses;
+# novel: each task's novel tools (library.novel_tools) in a seeded random frame, parked at random poses.
+SETTINGS = ("train", "random-pose", "novel")
 PERIOD = round(1 / TEST_SHARE)
+
+
+SHIPPED_BASELINE_WEIGHTS = Path(__file__).resolve().parents[2] / "data" / "weights" / "baselines.pt"
+
+
+def default_baseline_weights() -> str:
+    """$TOOLGEN_BASELINE_WEIGHTS, else the shipped baselines."""
+    return os.environ.get("TOOLGEN_BASELINE_WEIGHTS") or str(SHIPPED_BASELINE_WEIGHTS)
 
 
 def held_out_seeds(goals: int) -> list[int]:

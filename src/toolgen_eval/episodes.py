@@ -37,8 +37,9 @@ def run_episode(spec: EpisodeSpec, planner, config, threads: int | None = None) 
     started = time.perf_counter()
     sim, sim_config = worker_sim(config.profile, spec.task, threads)
     instance = sample_task(spec.task, spec.goal_seed, sim_config.n_particles,
-                           random_initial_pose=spec.setting == "random-pose")  # fmt: skip
-    tool = load_library_tool(spec.tool, resolution=sim_config.sdf_resolution)
+                           random_initial_pose=spec.setting in ("random-pose", "novel"))  # fmt: skip
+    frame_seed = spec.goal_seed if spec.setting == "novel" else None  # a novel tool in a seeded random frame
+    tool = load_library_tool(spec.tool, resolution=sim_config.sdf_resolution, frame_seed=frame_seed)
     scripted = scripted_actions(instance, HORIZON, sim_config.max_step_translation_m)
     if instance.goal is not None:
         goal = instance.goal
@@ -57,14 +58,17 @@ def run_episode(spec: EpisodeSpec, planner, config, threads: int | None = None) 
         park = instance.initial_tool_pose
         parked = to_dough @ pose_matrix(park[:3], park[3:])  # tool frame -> dough frame, as parked
         observed_tool = tool.points @ parked[:3, :3].T + parked[:3, 3]
-        plan = planner.plan(dough - frame[:3, 3], goal - frame[:3, 3], [observed_tool], task=spec.task,
-                            seed=config.seed)  # fmt: skip
+        if spec.method == "toolgen":
+            plan = planner.plan(dough - frame[:3, 3], goal - frame[:3, 3], [observed_tool], task=spec.task,
+                                seed=config.seed)  # fmt: skip
+            record["reset_fit_mm"] = [round(1e3 * f, 3) for f in plan.reset_fit_m]
+        else:  # a baseline or an ablation (toolgen_eval.methods)
+            plan = planner.plan(spec.method, dough - frame[:3, 3], goal - frame[:3, 3], observed_tool)
         poses = plan.tool_poses @ parked  # poses of the tool's own frame in the dough frame
         execution = execute_plan(sim, instance, tool, poses, config.steps_per_waypoint)
         frames = execution.frames
         record["plan_s"] = round(plan.timings["total_s"], 3)
         record["plan_timings_s"] = {k: round(v, 4) for k, v in plan.timings.items()}
-        record["reset_fit_mm"] = [round(1e3 * f, 3) for f in plan.reset_fit_m]
         record |= execution.summary()
     ncd, cd0, cdh = chamfer_scores(frames[0], frames[-1], goal)
     record |= {"normalized_chamfer_decrease": round(ncd, 5), "chamfer_initial": cd0, "chamfer_final": cdh,

@@ -9,14 +9,17 @@ import statistics
 from pathlib import Path
 
 from toolgen_common.progress import Progress
-from toolgen_eval.config import METHODS, SETTINGS, EvalConfig, held_out_seeds
+from toolgen_eval.config import METHODS, NEEDS_TOOLGEN, SETTINGS, EvalConfig, default_baseline_weights, held_out_seeds
 from toolgen_eval.episodes import EpisodeSpec
+from toolgen_eval.methods import BASELINES
 
 _WORKER: dict = {}
 
 
 def plan_episodes(methods, settings, tasks, config: EvalConfig) -> list[EpisodeSpec]:
-    from toolgen_sim_bridge.library import training_tool
+    """Every (method, setting, task, tool, held-out goal); the scripted skill only with the training tool (its
+    actions move a tool frame, which a novel tool's random frame makes meaningless)."""
+    from toolgen_sim_bridge.library import novel_tools, training_tool
 
     for name in methods:
         if name not in METHODS:
@@ -24,11 +27,17 @@ def plan_episodes(methods, settings, tasks, config: EvalConfig) -> list[EpisodeS
     for name in settings:
         if name not in SETTINGS:
             raise ValueError(f"unknown setting {name!r}; available: {SETTINGS}")
+
+    def tools(setting, task):
+        return [t.name for t in novel_tools(task)] if setting == "novel" else [training_tool(task).name]
+
     return [
-        EpisodeSpec(method, setting, task, training_tool(task).name, seed)
+        EpisodeSpec(method, setting, task, tool, seed)
         for method in methods
         for setting in settings
+        if not (method == "scripted" and setting == "novel")
         for task in tasks
+        for tool in tools(setting, task)
         for seed in held_out_seeds(config.goals_per_tool)
     ]
 
@@ -43,10 +52,12 @@ def finished(path: Path) -> dict[tuple, dict]:
     return done
 
 
-def _worker_run(spec: EpisodeSpec, config: EvalConfig, weights: str | None, threads: int) -> dict:
+def _worker_run(spec: EpisodeSpec, config: EvalConfig, weights: str | None, threads: int,
+                baseline_weights: str | None = None) -> dict:  # fmt: skip
+    """One episode in this process; the networks it needs are loaded once per process."""
     from toolgen_eval.episodes import run_episode
 
-    if "planner" not in _WORKER and spec.method == "toolgen":
+    if "planner" not in _WORKER and spec.method in NEEDS_TOOLGEN:
         from dataclasses import replace
 
         from toolgen_planner.config import PlannerConfig
@@ -55,7 +66,16 @@ def _worker_run(spec: EpisodeSpec, config: EvalConfig, weights: str | None, thre
         planner_config = replace(PlannerConfig(reset_samples=config.reset_samples, threads=threads),
                                  **({"weights": weights} if weights else {}))  # fmt: skip
         _WORKER["planner"] = ToolGenPlanner.load(planner_config)
-    return run_episode(spec, _WORKER.get("planner"), config, threads)
+    if "baselines" not in _WORKER and spec.method in BASELINES:
+        from toolgen_eval.methods import BaselinePlanners
+        from toolgen_model.checkpoint import load_model
+
+        net, _ = load_model(baseline_weights or default_baseline_weights(), network="baselines")
+        _WORKER["baselines"] = BaselinePlanners(net, seed=config.seed)
+    if "baselines" in _WORKER:
+        _WORKER["baselines"].toolgen = _WORKER.get("planner")  # for tfn-traj and the ablations, once loaded
+    planner = _WORKER.get("baselines") if spec.method in BASELINES else _WORKER.get("planner")
+    return run_episode(spec, planner, config, threads)
 
 
 def summarise(rows: list[dict]) -> dict:
@@ -66,24 +86,26 @@ def summarise(rows: list[dict]) -> dict:
     return {key: {"mean": round(statistics.fmean(v), 4), "episodes": len(v)} for key, v in sorted(groups.items())}
 
 
-def _weights_identity(weights: str | None) -> dict:
-    """Which ToolGen weights the episodes use: the path and a digest of the file (the shipped file may change)."""
+def _weights_identity(path: str | Path) -> dict:
+    """Which weights the episodes use: the path and a digest of the file (the shipped file may change)."""
     import hashlib
 
-    from toolgen_planner.config import default_weights
-
-    path = Path(weights or default_weights())
+    path = Path(path)
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16] if path.is_file() else None
     return {"path": str(path), "sha256": digest}
 
 
 def evaluate(methods, settings, tasks, out_dir, config: EvalConfig | None = None, workers: int = 1,
-             weights: str | None = None) -> dict:  # fmt: skip
+             weights: str | None = None, baseline_weights: str | None = None) -> dict:  # fmt: skip
+    from toolgen_planner.config import default_weights
+
     config = config or EvalConfig()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     log = out / "episodes.jsonl"
-    recorded, settings_now = out / "config.json", {"config": vars(config), "weights": _weights_identity(weights)}
+    identity = {"weights": _weights_identity(weights or default_weights()),
+                "baseline_weights": _weights_identity(baseline_weights or default_baseline_weights())}  # fmt: skip
+    recorded, settings_now = out / "config.json", {"config": vars(config), **identity}
     if recorded.is_file() and json.loads(recorded.read_text()) != settings_now:
         raise ValueError(f"{out} holds episodes of another configuration ({recorded}); use another --out")
     recorded.write_text(json.dumps(settings_now, indent=1) + "\n")
@@ -94,14 +116,14 @@ def evaluate(methods, settings, tasks, out_dir, config: EvalConfig | None = None
     threads = max(1, 2 // workers)
     with log.open("a") as sink:
         if workers <= 1:
-            results = (_worker_run(s, config, weights, threads) for s in todo)
+            results = (_worker_run(s, config, weights, threads, baseline_weights) for s in todo)
         else:
             from concurrent.futures import ProcessPoolExecutor
             from multiprocessing import get_context
 
             pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"))
             results = pool.map(_worker_run, todo, [config] * len(todo), [weights] * len(todo),
-                               [threads] * len(todo))  # fmt: skip
+                               [threads] * len(todo), [baseline_weights] * len(todo))  # fmt: skip
         for row in results:
             sink.write(json.dumps(row) + "\n")
             sink.flush()

@@ -37,6 +37,29 @@ def test_eval_episode_is_recorded_and_resumed(tmp_path):
 
 
 def test_unknown_method_is_bad_input(tmp_path):
-    result = subprocess.run([sys.executable, "-m", "toolgen_app.cli", "eval", "--methods", "bc-e2e", "--out",
+    result = subprocess.run([sys.executable, "-m", "toolgen_app.cli", "eval", "--methods", "bc-magic", "--out",
                              str(tmp_path)], capture_output=True, text=True, timeout=60)  # fmt: skip
-    assert result.returncode == 2 and "bc-e2e" in result.stderr
+    assert result.returncode == 2 and "bc-magic" in result.stderr
+
+
+def test_baselines_run_through_the_harness_and_novel_tools_are_planned(tmp_path):
+    """~2 min: an untrained (tiny) baselines checkpoint plans two episodes end to end; the plumbing is under test,
+    not the scores. The novel setting lists each task's novel tools, never the scripted skill."""
+    import torch
+
+    from toolgen_eval.config import EvalConfig
+    from toolgen_eval.runner import plan_episodes
+    from toolgen_model.baselines import BaselineNet
+    from toolgen_model.checkpoint import save_model
+    from toolgen_model.config import BaselineConfig
+
+    torch.manual_seed(0)
+    weights = save_model(tmp_path / "baselines.pt", BaselineNet(BaselineConfig(scene_width=16, hidden_width=16)), {})
+    result = run_eval(tmp_path / "out", "--methods", "bc-joint", "tfn-traj", "--baseline-weights", str(weights))
+    assert result.returncode == 0, result.stderr
+    rows = [json.loads(line) for line in (tmp_path / "out" / "episodes.jsonl").read_text().splitlines()]
+    assert [r["method"] for r in rows] == ["bc-joint", "tfn-traj"]
+    assert all(r["waypoints"] == 50 and -5.0 < r["normalized_chamfer_decrease"] <= 1.0 for r in rows)
+    specs = plan_episodes(["toolgen", "scripted"], ["novel"], ["roll"], EvalConfig(goals_per_tool=1))
+    assert {s.tool for s in specs} == {"pin_slim", "pin_handled", "pin_french", "pin_fat", "mug_wide", "scraper_bench"}
+    assert {s.method for s in specs} == {"toolgen"}

@@ -8,6 +8,7 @@ from toolgen_common.geometry import axis_angle_to_matrix
 from toolgen_model.baselines import METHODS, BaselineNet, move
 from toolgen_model.checkpoint import CheckpointError, load_model
 from toolgen_model.config import BaselineConfig, TrainConfig
+from toolgen_model.model_card import ship
 from toolgen_model.training import train
 
 TINY = BaselineConfig(dough_points=96, goal_points=96, tool_points=48, scene_width=32, hidden_width=32)
@@ -37,5 +38,8 @@ def test_tiny_baseline_training_lowers_every_methods_loss(tiny_dataset, tmp_path
     assert isinstance(net, BaselineNet) and net.config == TINY and metadata["train_demos"] == 18
     with pytest.raises(CheckpointError, match="holds the 'baselines' networks, not 'toolgen'"):
         load_model(tmp_path / "run" / "model.pt")
+    weights, card = ship(tmp_path / "run", tmp_path / "shipped" / "baselines.pt")
+    assert load_model(weights, network="baselines")[0].config == TINY
+    assert "# Baseline weights" in card.read_text() and "| BC-E2E | BC-Joint | BC-Latent |" in card.read_text()
     with pytest.raises(CheckpointError, match="other configs"):  # resuming as the other network is refused
         train(tiny_dataset, tmp_path / "run", None, config, resume=True)

@@ -1,0 +1,7 @@
+# Training configuration of the shipped baselines (data/weights/baselines.pt: BC-E2E, BC-Joint, BC-Latent), trained
+# together by `make train-baselines` on ToolGen's demos. Fields: toolgen_model/config.py (BaselineConfig,
+# TrainConfig); anything not named keeps its default. The budget is ToolGen's class: about an hour here.
+model: {}
+train:
+  epochs: 300
+  time_limit_min: 60
