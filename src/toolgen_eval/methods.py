@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from toolgen_common.points import check_points
-from toolgen_model.baselines import BaselineNet
+from toolgen_model.baselines import APPROACH_STEPS, BaselineNet
 from toolgen_model.procrustes import flows_to_motions
 from toolgen_model.scene import resample, scene_frame, to_model
 
@@ -76,7 +76,8 @@ class BaselinePlanners:
             parked = to_model(torch.from_numpy(resample(tool_parked, config.tool_points, rng))[None], centre, radius)
             centre64, radius64 = centre[0].double(), float(radius[0])
             if method == "bc-e2e":
-                poses = motion_transforms(self.net.e2e(dough, goal_t, parked)[0], parked[0], centre64, radius64)
+                motions = self.net.e2e(dough, goal_t, parked)[0, APPROACH_STEPS:]  # T_0..T_H (after the approach)
+                poses = motion_transforms(motions, parked[0], centre64, radius64)
                 return MethodPlan(poses, {"total_s": time.perf_counter() - started})
             if method.startswith("toolgen-reset"):
                 reset_pose = self._toolgen_reset(observation, goal, tool_parked)

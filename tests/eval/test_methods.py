@@ -7,7 +7,7 @@ import torch
 
 from toolgen_common import HORIZON
 from toolgen_eval.methods import BASELINES, BaselinePlanners
-from toolgen_model.baselines import BaselineNet, move
+from toolgen_model.baselines import APPROACH_STEPS, BaselineNet, move
 from toolgen_model.config import BaselineConfig, ModelConfig
 from toolgen_model.networks import ToolGenNet
 from toolgen_model.scene import resample, scene_frame, to_model
@@ -52,7 +52,8 @@ def test_bc_e2e_poses_move_the_cloud_where_the_network_puts_it(planners, scene):
     centre, radius = scene_frame(d, g)
     parked = to_model(torch.from_numpy(resample(tool, SMALL.tool_points, rng))[None], centre, radius)
     with torch.no_grad():
-        moved = move(parked, planners.net.e2e(to_model(d, centre, radius), to_model(g, centre, radius), parked))[0]
+        motions = planners.net.e2e(to_model(d, centre, radius), to_model(g, centre, radius), parked)
+        moved = move(parked, motions[:, APPROACH_STEPS:])[0]
     expected = (moved * radius + centre).numpy()  # (H+1, N, 3) dough frame
     parked_w = (parked[0] * radius + centre).numpy()
     posed = parked_w @ plan.tool_poses[:, :3, :3].transpose(0, 2, 1) + plan.tool_poses[:, None, :3, 3]

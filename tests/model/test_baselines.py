@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from toolgen_common.geometry import axis_angle_to_matrix
-from toolgen_model.baselines import METHODS, BaselineNet, move
+from toolgen_model.baselines import APPROACH_STEPS, METHODS, BaselineNet, make_baseline_batch, move
 from toolgen_model.checkpoint import CheckpointError, load_model
 from toolgen_model.config import BaselineConfig, TrainConfig
 from toolgen_model.model_card import ship
@@ -24,6 +24,25 @@ def test_a_motion_turns_the_cloud_about_its_centroid_then_translates_it():
     torch.testing.assert_close(moved[0], (points[0] - centre[0]) @ R.T + centre[0] + torch.tensor([0.1, 0, 0]))
     torch.testing.assert_close(moved[1], points[1])
     torch.testing.assert_close(moved.mean(1)[0], centre[0, 0] + torch.tensor([0.1, 0, 0]))
+
+
+def test_bc_e2e_approach_turns_and_moves_the_parked_tool_part_of_the_way_to_the_reset(tiny_dataset):
+    from toolgen_common.dataset import load_dataset
+    from toolgen_model.data import demo_tensors
+
+    data = demo_tensors(load_dataset(tiny_dataset, "train"))
+    g = torch.Generator().manual_seed(3)
+    batch = make_baseline_batch(data, torch.arange(4), TINY, None, g)
+    assert batch.approach.shape == (4, APPROACH_STEPS, TINY.tool_points, 3)
+    parked_c, reset_c = batch.parked.mean(1), batch.reset.mean(1)
+    for k in range(APPROACH_STEPS):
+        f = (k + 1) / (APPROACH_STEPS + 1)
+        torch.testing.assert_close(batch.approach[:, k].mean(1), parked_c + f * (reset_c - parked_c), atol=1e-5,
+                                   rtol=0)  # fmt: skip
+        # rigid copies of the parked cloud
+        exact = "donot_use_mm_for_euclid_dist"
+        step = torch.cdist(batch.approach[:, k], batch.approach[:, k], compute_mode=exact)
+        torch.testing.assert_close(step, torch.cdist(batch.parked, batch.parked, compute_mode=exact), atol=1e-5, rtol=0)
 
 
 def test_tiny_baseline_training_lowers_every_methods_loss(tiny_dataset, tmp_path):
