@@ -1,6 +1,6 @@
 """Resumable evaluation: episodes appended as JSON lines to OUT/episodes.jsonl (finished ones skipped on a rerun),
-progress with rate and ETA, a summary table (OUT/summary.json: mean normalized Chamfer decrease per method,
-setting and task)."""
+progress with rate and ETA, a summary (OUT/summary.json: mean and std of the normalized Chamfer decrease per
+method, setting and task) and the report (OUT/table.md, OUT/results.png: toolgen_eval.report)."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from toolgen_common.progress import Progress
 from toolgen_eval.config import METHODS, NEEDS_TOOLGEN, SETTINGS, EvalConfig, default_baseline_weights, held_out_seeds
 from toolgen_eval.episodes import EpisodeSpec
 from toolgen_eval.methods import BASELINES
+from toolgen_eval.report import write_report
 
 _WORKER: dict = {}
 
@@ -83,7 +84,10 @@ def summarise(rows: list[dict]) -> dict:
     for row in rows:
         for key in (f"{row['method']}/{row['setting']}/{row['task']}", f"{row['method']}/{row['setting']}/mean"):
             groups.setdefault(key, []).append(row["normalized_chamfer_decrease"])
-    return {key: {"mean": round(statistics.fmean(v), 4), "episodes": len(v)} for key, v in sorted(groups.items())}
+    return {
+        key: {"mean": round(statistics.fmean(v), 4), "std": round(statistics.pstdev(v), 4), "episodes": len(v)}
+        for key, v in sorted(groups.items())
+    }
 
 
 def _weights_identity(path: str | Path) -> dict:
@@ -131,6 +135,6 @@ def evaluate(methods, settings, tasks, out_dir, config: EvalConfig | None = None
             bar.advance(f"{row['method']} {row['setting']} {row['task']} {row['goal_seed']} "
                         f"NCD {row['normalized_chamfer_decrease']:.3f}")  # fmt: skip
     rows = [done[s.key] for s in specs]
-    summary = {"config": vars(config), "summary": summarise(rows)}
+    summary = {"config": vars(config), "summary": summarise(rows), "files": write_report(rows, out)}
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     return summary
