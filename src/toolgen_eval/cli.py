@@ -13,7 +13,8 @@ from toolgen_eval.config import METHODS, SETTINGS, EvalConfig
 def _cmd_eval(args) -> int:
     from toolgen_eval.runner import evaluate
 
-    config = EvalConfig(goals_per_tool=args.goals_per_tool, reset_samples=args.samples)
+    config = EvalConfig(goals_per_tool=args.goals_per_tool, reset_samples=args.samples,
+                        trajopt_iterations=args.trajopt_iterations)  # fmt: skip
     summary = evaluate(args.methods, args.settings, args.tasks, args.out, config, args.workers, args.weights,
                        args.baseline_weights)  # fmt: skip
     print(json.dumps(summary["summary"], indent=1))
@@ -28,6 +29,8 @@ def register(commands, bench) -> None:
     p.add_argument("--goals-per-tool", type=int, default=config_default(EvalConfig, "goals_per_tool"))
     p.add_argument("--samples", type=int, default=config_default(EvalConfig, "reset_samples"),
                    help="ToolGen's G_reset samples per plan")  # fmt: skip
+    p.add_argument("--trajopt-iterations", type=int, default=config_default(EvalConfig, "trajopt_iterations"),
+                   help="the TrajOpt oracle's budget per episode (~16 s per iteration here)")  # fmt: skip
     p.add_argument("--weights", help="ToolGen checkpoint (default: the shipped weights)")
     p.add_argument("--baseline-weights", help="the baselines' checkpoint (default: data/weights/baselines.pt)")
     p.add_argument("--workers", type=int, default=1, help="episode processes (each uses 2 / workers threads)")

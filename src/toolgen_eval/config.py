@@ -10,7 +10,8 @@ from toolgen_common.dataset import TEST_SHARE
 from toolgen_common.validation import check_choice, check_range
 
 METHODS = ("toolgen", "toolgen-reset-bc-latent", "toolgen-reset-tfn-traj", "bc-e2e", "bc-joint", "bc-latent",
-           "tfn-traj", "scripted")  # fmt: skip
+           "tfn-traj", "trajopt", "scripted")  # fmt: skip
+REFERENCES = ("trajopt", "scripted")  # act from the task's reset with the training tool: no novel-tool episodes
 NEEDS_TOOLGEN = ("toolgen", "toolgen-reset-bc-latent", "toolgen-reset-tfn-traj", "tfn-traj")
 # train: training tools parked above the dough in their reset orientation; random-pose: parked at random poses;
 # novel: each task's novel tools (library.novel_tools) in a seeded random frame, parked at random poses.
@@ -37,6 +38,8 @@ class EvalConfig:
     goals_per_tool: int = 5
     steps_per_waypoint: int = 5  # bounded tracking steps per waypoint (the simulator protocol, K = 5)
     reset_samples: int = 3  # ToolGen's G_reset samples
+    # The TrajOpt oracle's iterations per episode (~16 s each at 2048 particles on this CPU; the release ran 200).
+    trajopt_iterations: int = 20
     seed: int = 1  # planner seed of every episode
 
     def __post_init__(self):
@@ -44,4 +47,5 @@ class EvalConfig:
         check_range("goals_per_tool", self.goals_per_tool, 1, 1000, integer=True)
         check_range("steps_per_waypoint", self.steps_per_waypoint, 1, 100, integer=True)
         check_range("reset_samples", self.reset_samples, 1, 64, integer=True)
+        check_range("trajopt_iterations", self.trajopt_iterations, 0, 10000, integer=True)
         check_range("seed", self.seed, 1, integer=True)

@@ -50,6 +50,23 @@ def run_episode(spec: EpisodeSpec, planner, config, threads: int | None = None) 
     if spec.method == "scripted":
         frames, _ = simulate(sim, instance, tool, scripted)
         record["plan_s"] = 0.0
+    elif spec.method == "trajopt":  # the oracle: privileged (the simulator itself), not a learned method
+        from dataclasses import replace
+
+        from toolgen_sim_bridge.config import TrajOptConfig
+        from toolgen_sim_bridge.trajopt import optimise_actions
+
+        if instance.goal is not None:  # Roll, Cut: from the scripted skill towards the geometric goal
+            start = scripted
+        else:  # a scoop's goal is the scripted rollout itself: start from another configuration's actions
+            other = sample_task(spec.task, spec.goal_seed + 1000, sim_config.n_particles)
+            start = scripted_actions(replace(other, reset_pose=instance.reset_pose), HORIZON,
+                                     sim_config.max_step_translation_m)  # fmt: skip
+        result = optimise_actions(sim_config, instance, tool, goal, start,
+                                  TrajOptConfig(iterations=config.trajopt_iterations))  # fmt: skip
+        frames, _ = simulate(sim, instance, tool, result.actions)
+        record["plan_s"] = round(result.seconds_per_iteration * config.trajopt_iterations, 1)
+        record["trajopt_iterations"] = config.trajopt_iterations
     else:
         settle(sim, instance, tool)
         dough = sim.particles()[0]

@@ -14,7 +14,7 @@ TASK_TITLES = {"roll": "Roll", "cut": "Cut", "small_scoop": "Small scoop", "larg
 METHOD_TITLES = {
     "bc-e2e": "BC-E2E", "bc-joint": "BC-Joint", "bc-latent": "BC-Latent", "tfn-traj": "TFN-Traj",
     "toolgen-reset-bc-latent": "ToolGen reset w/ BC-Latent", "toolgen-reset-tfn-traj": "ToolGen reset w/ TFN-Traj",
-    "toolgen": "ToolGen", "scripted": "Scripted skill (training tool)",
+    "toolgen": "ToolGen", "trajopt": "TrajOpt oracle (training tool)", "scripted": "Scripted skill (training tool)",
 }  # fmt: skip
 SETTING_TITLES = {"train": "Training tools", "random-pose": "Random initial pose", "novel": "Novel tools"}
 # The paper's figures (its novel-tool table per task and average; its ablation table's per-setting averages).

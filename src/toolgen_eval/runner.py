@@ -9,7 +9,15 @@ import statistics
 from pathlib import Path
 
 from toolgen_common.progress import Progress
-from toolgen_eval.config import METHODS, NEEDS_TOOLGEN, SETTINGS, EvalConfig, default_baseline_weights, held_out_seeds
+from toolgen_eval.config import (
+    METHODS,
+    NEEDS_TOOLGEN,
+    REFERENCES,
+    SETTINGS,
+    EvalConfig,
+    default_baseline_weights,
+    held_out_seeds,
+)
 from toolgen_eval.episodes import EpisodeSpec
 from toolgen_eval.methods import BASELINES
 from toolgen_eval.report import write_report
@@ -18,8 +26,8 @@ _WORKER: dict = {}
 
 
 def plan_episodes(methods, settings, tasks, config: EvalConfig) -> list[EpisodeSpec]:
-    """Every (method, setting, task, tool, held-out goal); the scripted skill only with the training tool (its
-    actions move a tool frame, which a novel tool's random frame makes meaningless)."""
+    """Every (method, setting, task, tool, held-out goal); the references (scripted skill, TrajOpt oracle) only
+    with the training tool (their actions move a tool frame, which a novel tool's random frame makes meaningless)."""
     from toolgen_sim_bridge.library import novel_tools, training_tool
 
     for name in methods:
@@ -36,7 +44,7 @@ def plan_episodes(methods, settings, tasks, config: EvalConfig) -> list[EpisodeS
         EpisodeSpec(method, setting, task, tool, seed)
         for method in methods
         for setting in settings
-        if not (method == "scripted" and setting == "novel")
+        if not (method in REFERENCES and setting == "novel")
         for task in tasks
         for tool in tools(setting, task)
         for seed in held_out_seeds(config.goals_per_tool)

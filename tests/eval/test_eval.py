@@ -5,6 +5,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 
 def run_eval(out, *extra):
     return subprocess.run(
@@ -63,3 +65,14 @@ def test_baselines_run_through_the_harness_and_novel_tools_are_planned(tmp_path)
     specs = plan_episodes(["toolgen", "scripted"], ["novel"], ["roll"], EvalConfig(goals_per_tool=1))
     assert {s.tool for s in specs} == {"pin_slim", "pin_handled", "pin_french", "pin_fat", "mug_wide", "scraper_bench"}
     assert {s.method for s in specs} == {"toolgen"}
+
+
+@pytest.mark.slow
+def test_the_trajopt_oracle_optimises_an_episode(tmp_path):
+    """~6 min here (with demo generation sharing the CPU; building the differentiable simulator dominates): one
+    Roll episode of the oracle with a one-iteration budget, recorded as such."""
+    result = run_eval(tmp_path, "--methods", "trajopt", "--settings", "train", "--trajopt-iterations", "1")
+    assert result.returncode == 0, result.stderr
+    (row,) = [json.loads(line) for line in (tmp_path / "episodes.jsonl").read_text().splitlines()]
+    assert (row["method"], row["tool"], row["trajopt_iterations"]) == ("trajopt", "pin_plain", 1)
+    assert 0.0 < row["normalized_chamfer_decrease"] <= 1.0 and row["plan_s"] > 0
