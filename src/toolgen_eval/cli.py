@@ -3,19 +3,38 @@ skill, on the training tools (parked at their reset orientation or at random pos
 
 from __future__ import annotations
 
+import argparse
 import json
 
 from toolgen_common import TASKS
 from toolgen_common.cli_support import EXIT_OK, config_default
-from toolgen_eval.config import METHODS, SETTINGS, EvalConfig
+from toolgen_eval.config import METHODS, SETTINGS, SWEEP_LAMBDAS, EvalConfig, method_lambdas, sweep_method
+
+
+def _method(name: str) -> str:
+    if name in METHODS:
+        return name
+    try:
+        if method_lambdas(name) is not None:
+            return name
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    raise argparse.ArgumentTypeError(f"unknown method {name!r}; available: {', '.join(METHODS)}, toolgen@LC,LR")
 
 
 def _cmd_eval(args) -> int:
     from toolgen_eval.runner import evaluate
 
-    config = EvalConfig(goals_per_tool=args.goals_per_tool, reset_samples=args.samples,
-                        trajopt_iterations=args.trajopt_iterations)  # fmt: skip
-    summary = evaluate(args.methods, args.settings, args.tasks, args.out, config, args.workers, args.weights,
+    args.methods_given = args.methods is not None
+    args.methods = args.methods or list(METHODS)
+    methods, settings, goals = args.methods, args.settings, args.goals_per_tool
+    if args.lambda_sweep:  # the appendix's sweep: ToolGen on novel tools, the generated trajectories fixed (seed)
+        methods = [sweep_method(lc, lr) for lc in SWEEP_LAMBDAS for lr in SWEEP_LAMBDAS]
+        settings = ["novel"]
+    if args.quick:  # one goal per task and tool, ToolGen next to TFN-Traj
+        methods, goals = (methods if args.methods_given else ["toolgen", "tfn-traj"]), 1
+    config = EvalConfig(goals_per_tool=goals, reset_samples=args.samples, trajopt_iterations=args.trajopt_iterations)
+    summary = evaluate(methods, settings, args.tasks, args.out, config, args.workers, args.weights,
                        args.baseline_weights)  # fmt: skip
     print(json.dumps(summary["summary"], indent=1))
     return EXIT_OK
@@ -23,7 +42,13 @@ def _cmd_eval(args) -> int:
 
 def register(commands, bench) -> None:
     p = commands.add_parser("eval", help="evaluate methods in the simulator (resumable; JSON lines + summary)")
-    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    p.add_argument("--methods", nargs="+", type=_method, help=f"default: all of {', '.join(METHODS)}; also "
+                   "toolgen@LAMBDA_C,LAMBDA_R (ToolGen with those pose-optimisation weights)")  # fmt: skip
+    p.add_argument("--lambda-sweep", action="store_true",
+                   help=f"ToolGen on novel tools for lambda_c x lambda_r in {SWEEP_LAMBDAS} (the generated "
+                   "trajectories fixed by the seed); replaces --methods, --settings")  # fmt: skip
+    p.add_argument("--quick", action="store_true", help="one goal per task and tool; methods toolgen and tfn-traj "
+                   "unless given")  # fmt: skip
     p.add_argument("--settings", nargs="+", default=["random-pose"], choices=SETTINGS)
     p.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
     p.add_argument("--goals-per-tool", type=int, default=config_default(EvalConfig, "goals_per_tool"))

@@ -11,8 +11,29 @@ from toolgen_common.validation import check_choice, check_range
 
 METHODS = ("toolgen", "toolgen-reset-bc-latent", "toolgen-reset-tfn-traj", "bc-e2e", "bc-joint", "bc-latent",
            "tfn-traj", "trajopt", "scripted")  # fmt: skip
+SWEEP_LAMBDAS = (0.01, 0.1, 0.5)  # the appendix's lambda_c x lambda_r grid
+
+
+def sweep_method(lambda_collision: float, lambda_regularisation: float) -> str:
+    """ToolGen with these pose-optimisation weights, as a method name: toolgen@LC,LR."""
+    return f"toolgen@{lambda_collision:g},{lambda_regularisation:g}"
+
+
+def method_lambdas(method: str) -> tuple[float, float] | None:
+    """(lambda_c, lambda_r) of a sweep method name, None for any other; raises ValueError on a malformed one."""
+    if not method.startswith("toolgen@"):
+        return None
+    try:
+        lc, lr = (float(v) for v in method.split("@", 1)[1].split(","))
+    except ValueError:
+        raise ValueError(f"{method!r}: a sweep method is toolgen@LAMBDA_C,LAMBDA_R (e.g. toolgen@0.1,0.5)") from None
+    if not (lc > 0 and lr > 0):
+        raise ValueError(f"{method!r}: the lambdas must be positive")
+    return lc, lr
+
+
 REFERENCES = ("trajopt", "scripted")  # act from the task's reset with the training tool: no novel-tool episodes
-NEEDS_TOOLGEN = ("toolgen", "toolgen-reset-bc-latent", "toolgen-reset-tfn-traj", "tfn-traj")
+NEEDS_TOOLGEN = ("toolgen", "toolgen-reset-bc-latent", "toolgen-reset-tfn-traj", "tfn-traj")  # and toolgen@..
 # train: training tools parked above the dough in their reset orientation; random-pose: parked at random poses;
 # novel: each task's novel tools (library.novel_tools) in a seeded random frame, parked at random poses.
 SETTINGS = ("train", "random-pose", "novel")

@@ -11,6 +11,7 @@ import numpy as np
 
 from toolgen_common import HORIZON
 from toolgen_common.poses import pose_matrix
+from toolgen_eval.config import method_lambdas
 
 
 @dataclass(frozen=True)
@@ -75,9 +76,11 @@ def run_episode(spec: EpisodeSpec, planner, config, threads: int | None = None) 
         park = instance.initial_tool_pose
         parked = to_dough @ pose_matrix(park[:3], park[3:])  # tool frame -> dough frame, as parked
         observed_tool = tool.points @ parked[:3, :3].T + parked[:3, 3]
-        if spec.method == "toolgen":
+        lambdas = method_lambdas(spec.method)
+        if spec.method == "toolgen" or lambdas:  # the sweep's variants share the seed: the same generated clouds
+            weights = dict(zip(("lambda_collision", "lambda_regularisation"), lambdas or (0.0, 0.0), strict=True))
             plan = planner.plan(dough - frame[:3, 3], goal - frame[:3, 3], [observed_tool], task=spec.task,
-                                seed=config.seed)  # fmt: skip
+                                seed=config.seed, **weights)  # fmt: skip
             record["reset_fit_mm"] = [round(1e3 * f, 3) for f in plan.reset_fit_m]
         else:  # a baseline or an ablation (toolgen_eval.methods)
             plan = planner.plan(spec.method, dough - frame[:3, 3], goal - frame[:3, 3], observed_tool)

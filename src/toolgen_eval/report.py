@@ -9,6 +9,7 @@ import statistics
 from pathlib import Path
 
 from toolgen_common import TASKS
+from toolgen_eval.config import method_lambdas
 
 TASK_TITLES = {"roll": "Roll", "cut": "Cut", "small_scoop": "Small scoop", "large_scoop": "Large scoop"}
 METHOD_TITLES = {
@@ -31,6 +32,11 @@ PAPER_ABLATION = {  # average over tasks: train, random-pose, novel
     "toolgen": ((0.91, 0.05), (0.90, 0.06), (0.72, 0.27)),
 }
 PAPER_INFERENCE_S = {"tfn-traj": 0.2, "toolgen": 22.7}  # on the paper's GPU
+PAPER_SWEEP = {  # (lambda_c, lambda_r) -> novel tools, average over tasks
+    (0.01, 0.01): (0.45, 0.30), (0.01, 0.1): (0.65, 0.23), (0.01, 0.5): (0.60, 0.15),
+    (0.1, 0.01): (0.50, 0.33), (0.1, 0.1): (0.72, 0.27), (0.1, 0.5): (0.68, 0.10),
+    (0.5, 0.01): (0.48, 0.36), (0.5, 0.1): (0.49, 0.29), (0.5, 0.5): (0.53, 0.18),
+}  # fmt: skip
 
 
 def _stats(values: list[float]) -> tuple[float, float, int]:
@@ -82,6 +88,20 @@ def table_markdown(rows: list[dict]) -> str:
             elif ablation:
                 average += f" [{_paper(ablation[list(SETTING_TITLES).index(setting)])}]"
             lines.append(f"| {METHOD_TITLES[method]} | " + " | ".join(cells) + f" | {average} |")
+        lines.append("")
+    sweep = {method_lambdas(r["method"]): [] for r in rows if method_lambdas(r["method"])}
+    for row in rows:
+        if method_lambdas(row["method"]):
+            sweep[method_lambdas(row["method"])].append(row["normalized_chamfer_decrease"])
+    if sweep:
+        lcs, lrs = sorted({lc for lc, _ in sweep}), sorted({lr for _, lr in sweep})
+        lines += ["## Pose-optimisation weights: lambda_c (rows) x lambda_r (columns), novel tools, all tasks", "",
+                  "| lambda_c / lambda_r | " + " | ".join(f"{lr:g}" for lr in lrs) + " |",
+                  "|---" * (len(lrs) + 1) + "|"]  # fmt: skip
+        for lc in lcs:
+            cells = [_cell(sweep.get((lc, lr), [])) + (f" [{_paper(PAPER_SWEEP[(lc, lr)])}]"
+                     if (lc, lr) in PAPER_SWEEP else "") for lr in lrs]  # fmt: skip
+            lines.append(f"| {lc:g} | " + " | ".join(cells) + " |")
         lines.append("")
     lines += ["## Inference time per plan (median over episodes; the paper's GPU figure in brackets)", "",
               "| Method | plan [s] |", "|---|---|"]  # fmt: skip

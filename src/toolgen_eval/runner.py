@@ -17,6 +17,7 @@ from toolgen_eval.config import (
     EvalConfig,
     default_baseline_weights,
     held_out_seeds,
+    method_lambdas,
 )
 from toolgen_eval.episodes import EpisodeSpec
 from toolgen_eval.methods import BASELINES
@@ -31,8 +32,8 @@ def plan_episodes(methods, settings, tasks, config: EvalConfig) -> list[EpisodeS
     from toolgen_sim_bridge.library import novel_tools, training_tool
 
     for name in methods:
-        if name not in METHODS:
-            raise ValueError(f"unknown method {name!r}; available: {METHODS}")
+        if name not in METHODS and method_lambdas(name) is None:
+            raise ValueError(f"unknown method {name!r}; available: {METHODS} or toolgen@LAMBDA_C,LAMBDA_R")
     for name in settings:
         if name not in SETTINGS:
             raise ValueError(f"unknown setting {name!r}; available: {SETTINGS}")
@@ -66,7 +67,7 @@ def _worker_run(spec: EpisodeSpec, config: EvalConfig, weights: str | None, thre
     """One episode in this process; the networks it needs are loaded once per process."""
     from toolgen_eval.episodes import run_episode
 
-    if "planner" not in _WORKER and spec.method in NEEDS_TOOLGEN:
+    if "planner" not in _WORKER and (spec.method in NEEDS_TOOLGEN or method_lambdas(spec.method)):
         from dataclasses import replace
 
         from toolgen_planner.config import PlannerConfig

@@ -42,6 +42,15 @@ def test_unknown_method_is_bad_input(tmp_path):
     result = subprocess.run([sys.executable, "-m", "toolgen_app.cli", "eval", "--methods", "bc-magic", "--out",
                              str(tmp_path)], capture_output=True, text=True, timeout=60)  # fmt: skip
     assert result.returncode == 2 and "bc-magic" in result.stderr
+    result = subprocess.run([sys.executable, "-m", "toolgen_app.cli", "eval", "--methods", "toolgen@0.1", "--out",
+                             str(tmp_path)], capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert result.returncode == 2 and "toolgen@LAMBDA_C,LAMBDA_R" in result.stderr
+
+
+def test_sweep_names_carry_their_lambdas():
+    from toolgen_eval.config import method_lambdas, sweep_method
+
+    assert method_lambdas(sweep_method(0.01, 0.5)) == (0.01, 0.5) and method_lambdas("toolgen") is None
 
 
 def test_baselines_run_through_the_harness_and_novel_tools_are_planned(tmp_path):

@@ -40,3 +40,13 @@ def test_write_report_makes_the_table_and_the_chart(tmp_path):
     files = write_report(rows(), tmp_path)
     assert (tmp_path / "table.md").read_text().startswith("# Normalized Chamfer decrease")
     assert (tmp_path / "results.png").stat().st_size > 5000 and files["chart"].endswith("results.png")
+
+
+def test_the_lambda_sweep_gets_its_own_grid():
+    sweep = [{"method": f"toolgen@{lc:g},{lr:g}", "setting": "novel", "task": "roll", "tool": "x", "goal_seed": 9,
+              "normalized_chamfer_decrease": lc + lr, "plan_s": 1.0}
+             for lc in (0.01, 0.1, 0.5) for lr in (0.01, 0.1, 0.5)]  # fmt: skip
+    table = table_markdown(sweep)
+    grid = table[table.index("## Pose-optimisation weights") :].splitlines()
+    assert grid[2] == "| lambda_c / lambda_r | 0.01 | 0.1 | 0.5 |"
+    assert grid[5].startswith("| 0.1 | 0.11 ± 0.00 (1) [0.50 ± 0.33] | 0.20 ± 0.00 (1) [0.72 ± 0.27] |")
