@@ -35,7 +35,7 @@ def _cmd_eval(args) -> int:
         methods, goals = (methods if args.methods_given else ["toolgen", "tfn-traj"]), 1
     config = EvalConfig(goals_per_tool=goals, reset_samples=args.samples, trajopt_iterations=args.trajopt_iterations)
     summary = evaluate(methods, settings, args.tasks, args.out, config, args.workers, args.weights,
-                       args.baseline_weights)  # fmt: skip
+                       args.baseline_weights, gifs=not args.no_gifs)  # fmt: skip
     print(json.dumps(summary["summary"], indent=1))
     return EXIT_OK
 
@@ -58,6 +58,8 @@ def register(commands, bench) -> None:
                    help="the TrajOpt oracle's budget per episode (~16 s per iteration here)")  # fmt: skip
     p.add_argument("--weights", help="ToolGen checkpoint (default: the shipped weights)")
     p.add_argument("--baseline-weights", help="the baselines' checkpoint (default: data/weights/baselines.pt)")
+    p.add_argument("--no-gifs", action="store_true", help="no GIFs (default: one per method, setting and task, "
+                   "every method on the same tool and goal)")  # fmt: skip
     p.add_argument("--workers", type=int, default=1, help="episode processes (each uses 2 / workers threads)")
     p.add_argument("--out", required=True, help="results folder: episodes.jsonl, summary.json")
     p.set_defaults(func=_cmd_eval)

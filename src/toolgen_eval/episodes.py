@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -27,8 +28,11 @@ class EpisodeSpec:
         return (self.method, self.setting, self.task, self.tool, self.goal_seed)
 
 
-def run_episode(spec: EpisodeSpec, planner, config, threads: int | None = None) -> dict:
-    """The episode's JSON record (spec fields, normalized_chamfer_decrease, timings, tracking figures)."""
+def run_episode(spec: EpisodeSpec, planner, config, threads: int | None = None, keep: Path | None = None,
+                gif: bool = False) -> dict:  # fmt: skip
+    """The episode's JSON record (spec fields, normalized_chamfer_decrease, timings, tracking figures). `keep`: a
+    folder for the episode's clouds (clouds/NAME.npz: the dough at the start and end, the goal, the tool and its
+    start and end poses; the report's pictures of the worst episodes) and, with `gif`, gifs/NAME.gif."""
     from toolgen_sim_bridge.demo_generation import worker_sim
     from toolgen_sim_bridge.library import load_library_tool
     from toolgen_sim_bridge.plan_execution import dough_frame, execute_plan, settle
@@ -49,7 +53,7 @@ def run_episode(spec: EpisodeSpec, planner, config, threads: int | None = None) 
         goal = simulate(sim, instance, training, scripted)[0][-1]
     record = asdict(spec)
     if spec.method == "scripted":
-        frames, _ = simulate(sim, instance, tool, scripted)
+        frames, tool_poses = simulate(sim, instance, tool, scripted)
         record["plan_s"] = 0.0
     elif spec.method == "trajopt":  # the oracle: privileged (the simulator itself), not a learned method
         from dataclasses import replace
@@ -65,7 +69,7 @@ def run_episode(spec: EpisodeSpec, planner, config, threads: int | None = None) 
                                      sim_config.max_step_translation_m)  # fmt: skip
         result = optimise_actions(sim_config, instance, tool, goal, start,
                                   TrajOptConfig(iterations=config.trajopt_iterations))  # fmt: skip
-        frames, _ = simulate(sim, instance, tool, result.actions)
+        frames, tool_poses = simulate(sim, instance, tool, result.actions)
         record["plan_s"] = round(result.seconds_per_iteration * config.trajopt_iterations, 1)
         record["trajopt_iterations"] = config.trajopt_iterations
     else:
@@ -86,11 +90,31 @@ def run_episode(spec: EpisodeSpec, planner, config, threads: int | None = None) 
             plan = planner.plan(spec.method, dough - frame[:3, 3], goal - frame[:3, 3], observed_tool)
         poses = plan.tool_poses @ parked  # poses of the tool's own frame in the dough frame
         execution = execute_plan(sim, instance, tool, poses, config.steps_per_waypoint)
-        frames = execution.frames
+        frames, tool_poses = execution.frames, np.asarray(execution.tool_poses)
         record["plan_s"] = round(plan.timings["total_s"], 3)
         record["plan_timings_s"] = {k: round(v, 4) for k, v in plan.timings.items()}
         record |= execution.summary()
     ncd, cd0, cdh = chamfer_scores(frames[0], frames[-1], goal)
     record |= {"normalized_chamfer_decrease": round(ncd, 5), "chamfer_initial": cd0, "chamfer_final": cdh,
                "episode_s": round(time.perf_counter() - started, 2)}  # fmt: skip
+    if keep is not None:
+        _keep(Path(keep), spec, frames, tool_poses, goal, tool.points, ncd, gif)
     return record
+
+
+def episode_name(spec: EpisodeSpec) -> str:
+    return f"{spec.setting}_{spec.task}_{spec.tool}_{spec.goal_seed}_{spec.method}".replace("@", "_").replace(",", "_")
+
+
+def _keep(out: Path, spec: EpisodeSpec, frames, tool_poses, goal, tool_points, ncd: float, gif: bool) -> None:
+    from toolgen_sim_bridge.render import render_gif, tool_cloud_world
+
+    name = episode_name(spec)
+    (out / "clouds").mkdir(parents=True, exist_ok=True)
+    points = tool_points[:: max(1, len(tool_points) // 300)]
+    clouds = {"start": frames[0], "end": frames[-1], "goal": np.asarray(goal), "tool_points": points}
+    np.savez_compressed(out / "clouds" / f"{name}.npz", tool_start=tool_poses[0], tool_end=tool_poses[-1],
+                        **{k: v.astype(np.float32) for k, v in clouds.items()})  # fmt: skip
+    if gif:
+        clouds = [tool_cloud_world(points, pose) for pose in tool_poses]
+        render_gif(out / "gifs" / f"{name}.gif", frames, clouds, goal, f"{spec.method} {spec.tool} NCD {ncd:.2f}")

@@ -142,12 +142,38 @@ def bar_chart(rows: list[dict], path: Path) -> Path | None:
     return path
 
 
+def worst_episodes(rows: list[dict], out: Path, method: str = "toolgen") -> Path | None:
+    """worst_<method>.png: per task, the method's lowest-scoring episode (start, and end with the goal faint), from
+    the clouds the episodes kept (out/clouds)."""
+    import numpy as np
+
+    from toolgen_eval.episodes import EpisodeSpec, episode_name
+    from toolgen_sim_bridge.render import render_contact_sheet
+
+    sheet = []
+    for task in TASKS:
+        mine = [r for r in rows if r["method"] == method and r["task"] == task]
+        if not mine:
+            continue
+        worst = min(mine, key=lambda r: r["normalized_chamfer_decrease"])
+        spec = EpisodeSpec(worst["method"], worst["setting"], task, worst["tool"], worst["goal_seed"])
+        path = out / "clouds" / f"{episode_name(spec)}.npz"
+        if not path.is_file():
+            continue
+        c = np.load(path)
+        ncd = worst["normalized_chamfer_decrease"]
+        label = f"{worst['setting']} {worst['tool']} goal {worst['goal_seed']} NCD {ncd:.2f}"
+        sheet.append((task, label, c["start"], c["end"], c["goal"], c["tool_points"],
+                      np.stack([c["tool_start"], c["tool_end"]])))  # fmt: skip
+    return render_contact_sheet(out / f"worst_{method}.png", sheet) if sheet else None
+
+
 def write_report(rows: list[dict], out: Path) -> dict[str, str]:
-    """table.md and results.png in `out`; returns their paths."""
+    """table.md, results.png and worst_toolgen.png in `out`; returns their paths."""
     out = Path(out)
     (out / "table.md").write_text(table_markdown(rows))
     files = {"table": str(out / "table.md")}
-    chart = bar_chart(rows, out / "results.png")
-    if chart:
-        files["chart"] = str(chart)
+    for key, path in (("chart", bar_chart(rows, out / "results.png")), ("worst", worst_episodes(rows, out))):
+        if path:
+            files[key] = str(path)
     return files

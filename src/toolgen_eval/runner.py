@@ -63,7 +63,7 @@ def finished(path: Path) -> dict[tuple, dict]:
 
 
 def _worker_run(spec: EpisodeSpec, config: EvalConfig, weights: str | None, threads: int,
-                baseline_weights: str | None = None) -> dict:  # fmt: skip
+                baseline_weights: str | None = None, keep: Path | None = None, gif: bool = False) -> dict:  # fmt: skip
     """One episode in this process; the networks it needs are loaded once per process."""
     from toolgen_eval.episodes import run_episode
 
@@ -85,7 +85,7 @@ def _worker_run(spec: EpisodeSpec, config: EvalConfig, weights: str | None, thre
     if "baselines" in _WORKER:
         _WORKER["baselines"].toolgen = _WORKER.get("planner")  # for tfn-traj and the ablations, once loaded
     planner = _WORKER.get("baselines") if spec.method in BASELINES else _WORKER.get("planner")
-    return run_episode(spec, planner, config, threads)
+    return run_episode(spec, planner, config, threads, keep, gif)
 
 
 def summarise(rows: list[dict]) -> dict:
@@ -108,8 +108,17 @@ def _weights_identity(path: str | Path) -> dict:
     return {"path": str(path), "sha256": digest}
 
 
+def gif_sample(specs: list[EpisodeSpec]) -> set[tuple]:
+    """The episodes that get a GIF: per method, setting and task, the first tool's first goal (every method on
+    the same tool and goal, so they can be compared side by side)."""
+    first = {}
+    for spec in specs:
+        first.setdefault((spec.method, spec.setting, spec.task), spec.key)
+    return set(first.values())
+
+
 def evaluate(methods, settings, tasks, out_dir, config: EvalConfig | None = None, workers: int = 1,
-             weights: str | None = None, baseline_weights: str | None = None) -> dict:  # fmt: skip
+             weights: str | None = None, baseline_weights: str | None = None, gifs: bool = True) -> dict:  # fmt: skip
     from toolgen_planner.config import default_weights
 
     config = config or EvalConfig()
@@ -125,18 +134,21 @@ def evaluate(methods, settings, tasks, out_dir, config: EvalConfig | None = None
     specs = plan_episodes(methods, settings, tasks, config)
     done = finished(log)
     todo = [s for s in specs if s.key not in done]
+    with_gif = [gifs and s.key in gif_sample(specs) for s in todo]
     bar = Progress(len(todo), "eval")
     threads = max(1, 2 // workers)
     with log.open("a") as sink:
         if workers <= 1:
-            results = (_worker_run(s, config, weights, threads, baseline_weights) for s in todo)
+            results = (_worker_run(s, config, weights, threads, baseline_weights, out, g)
+                       for s, g in zip(todo, with_gif, strict=True))  # fmt: skip
         else:
             from concurrent.futures import ProcessPoolExecutor
             from multiprocessing import get_context
 
             pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"))
-            results = pool.map(_worker_run, todo, [config] * len(todo), [weights] * len(todo),
-                               [threads] * len(todo), [baseline_weights] * len(todo))  # fmt: skip
+            n = len(todo)
+            results = pool.map(_worker_run, todo, [config] * n, [weights] * n, [threads] * n, [baseline_weights] * n,
+                               [out] * n, with_gif)  # fmt: skip
         for row in results:
             sink.write(json.dumps(row) + "\n")
             sink.flush()

@@ -26,8 +26,12 @@ def test_eval_episode_is_recorded_and_resumed(tmp_path):
         "toolgen", "random-pose", "roll", "pin_plain", 9)  # fmt: skip
     assert -1.0 < row["normalized_chamfer_decrease"] <= 1.0 and row["waypoints"] == 50
     assert len(row["reset_fit_mm"]) == 2 and row["plan_s"] > 0
-    summary = json.loads((tmp_path / "summary.json").read_text())["summary"]
-    assert summary["toolgen/random-pose/roll"]["episodes"] == 1
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["summary"]["toolgen/random-pose/roll"]["episodes"] == 1
+    name = "random-pose_roll_pin_plain_9_toolgen"  # the sampled episode's GIF, its clouds, the report's pictures
+    assert (tmp_path / "gifs" / f"{name}.gif").stat().st_size > 10_000
+    assert (tmp_path / "clouds" / f"{name}.npz").is_file()
+    assert {"table", "chart", "worst"} <= summary["files"].keys() and (tmp_path / "worst_toolgen.png").is_file()
 
     again = run_eval(tmp_path)
     assert again.returncode == 0 and "[eval]" not in again.stderr  # nothing left to run
