@@ -162,7 +162,7 @@ def worst_episodes(rows: list[dict], out: Path, method: str = "toolgen") -> Path
             continue
         c = np.load(path)
         ncd = worst["normalized_chamfer_decrease"]
-        label = f"{worst['setting']} {worst['tool']} goal {worst['goal_seed']} NCD {ncd:.2f}"
+        label = f"{worst['tool']} g{worst['goal_seed']} NCD {ncd:.2f}"
         sheet.append((task, label, c["start"], c["end"], c["goal"], c["tool_points"],
                       np.stack([c["tool_start"], c["tool_end"]])))  # fmt: skip
     return render_contact_sheet(out / f"worst_{method}.png", sheet) if sheet else None
