@@ -9,6 +9,7 @@ import json
 from toolgen_common import TASKS
 from toolgen_common.cli_support import EXIT_OK, config_default
 from toolgen_eval.config import METHODS, SETTINGS, SWEEP_LAMBDAS, EvalConfig, method_lambdas, sweep_method
+from toolgen_sim_bridge.cli import units_arguments
 
 
 def _method(name: str) -> str:
@@ -33,9 +34,11 @@ def _cmd_eval(args) -> int:
         settings = ["novel"]
     if args.quick:  # one goal per task and tool, ToolGen next to TFN-Traj
         methods, goals = (methods if args.methods_given else ["toolgen", "tfn-traj"]), 1
-    config = EvalConfig(goals_per_tool=goals, reset_samples=args.samples, trajopt_iterations=args.trajopt_iterations)
+    config = EvalConfig(goals_per_tool=goals, reset_samples=args.samples, trajopt_iterations=args.trajopt_iterations,
+                        mesh_scale=args.scale, mesh_longest_side_m=args.longest_side,
+                        mesh_friction=args.friction)  # fmt: skip
     summary = evaluate(methods, settings, args.tasks, args.out, config, args.workers, args.weights,
-                       args.baseline_weights, gifs=not args.no_gifs)  # fmt: skip
+                       args.baseline_weights, gifs=not args.no_gifs, tool_meshes=args.tool_mesh or ())  # fmt: skip
     print(json.dumps(summary["summary"], indent=1))
     return EXIT_OK
 
@@ -58,6 +61,11 @@ def register(commands, bench) -> None:
                    help="the TrajOpt oracle's budget per episode (~16 s per iteration here)")  # fmt: skip
     p.add_argument("--weights", help="ToolGen checkpoint (default: the shipped weights)")
     p.add_argument("--baseline-weights", help="the baselines' checkpoint (default: data/weights/baselines.pt)")
+    p.add_argument("--tool-mesh", nargs="+", metavar="PATH",
+                   help="also evaluate these tool meshes (any format of `toolgen tools import`, their own frames) "
+                   "on each task's held-out goals: setting 'user'")  # fmt: skip
+    units_arguments(p)
+    p.add_argument("--friction", type=float, default=0.0, help="friction of the --tool-mesh tools")
     p.add_argument("--no-gifs", action="store_true", help="no GIFs (default: one per method, setting and task, "
                    "every method on the same tool and goal)")  # fmt: skip
     p.add_argument("--workers", type=int, default=1, help="episode processes (each uses 2 / workers threads)")

@@ -37,6 +37,7 @@ NEEDS_TOOLGEN = ("toolgen", "toolgen-reset-bc-latent", "toolgen-reset-tfn-traj",
 # train: training tools parked above the dough in their reset orientation; random-pose: parked at random poses;
 # novel: each task's novel tools (library.novel_tools) in a seeded random frame, parked at random poses.
 SETTINGS = ("train", "random-pose", "novel")
+USER_SETTING = "user"  # a user's tool meshes (--tool-mesh), in their own frames, parked at random poses
 PERIOD = round(1 / TEST_SHARE)
 
 
@@ -61,6 +62,10 @@ class EvalConfig:
     reset_samples: int = 3  # ToolGen's G_reset samples
     # The TrajOpt oracle's iterations per episode (~16 s each at 2048 particles on this CPU; the release ran 200).
     trajopt_iterations: int = 20
+    # Import options of the user's tool meshes (`toolgen tools import`'s): units and friction.
+    mesh_scale: float | None = None
+    mesh_longest_side_m: float | None = None
+    mesh_friction: float = 0.0
     seed: int = 1  # planner seed of every episode
 
     def __post_init__(self):

@@ -42,9 +42,15 @@ def run_episode(spec: EpisodeSpec, planner, config, threads: int | None = None, 
     started = time.perf_counter()
     sim, sim_config = worker_sim(config.profile, spec.task, threads)
     instance = sample_task(spec.task, spec.goal_seed, sim_config.n_particles,
-                           random_initial_pose=spec.setting in ("random-pose", "novel"))  # fmt: skip
-    frame_seed = spec.goal_seed if spec.setting == "novel" else None  # a novel tool in a seeded random frame
-    tool = load_library_tool(spec.tool, resolution=sim_config.sdf_resolution, frame_seed=frame_seed)
+                           random_initial_pose=spec.setting != "train")  # fmt: skip
+    if spec.setting == "user":  # a user's mesh (spec.tool its path), in its own frame
+        from toolgen_sim_bridge.rollout import load_tool
+
+        tool = load_tool(mesh_path=spec.tool, friction=config.mesh_friction, resolution=sim_config.sdf_resolution,
+                         scale=config.mesh_scale, longest_side_m=config.mesh_longest_side_m)  # fmt: skip
+    else:
+        frame_seed = spec.goal_seed if spec.setting == "novel" else None  # a novel tool in a seeded random frame
+        tool = load_library_tool(spec.tool, resolution=sim_config.sdf_resolution, frame_seed=frame_seed)
     scripted = scripted_actions(instance, HORIZON, sim_config.max_step_translation_m)
     if instance.goal is not None:
         goal = instance.goal
@@ -103,7 +109,8 @@ def run_episode(spec: EpisodeSpec, planner, config, threads: int | None = None, 
 
 
 def episode_name(spec: EpisodeSpec) -> str:
-    return f"{spec.setting}_{spec.task}_{spec.tool}_{spec.goal_seed}_{spec.method}".replace("@", "_").replace(",", "_")
+    tool = Path(spec.tool).stem if spec.setting == "user" else spec.tool
+    return f"{spec.setting}_{spec.task}_{tool}_{spec.goal_seed}_{spec.method}".replace("@", "_").replace(",", "_")
 
 
 def _keep(out: Path, spec: EpisodeSpec, frames, tool_poses, goal, tool_points, ncd: float, gif: bool) -> None:

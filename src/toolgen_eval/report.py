@@ -17,7 +17,8 @@ METHOD_TITLES = {
     "toolgen-reset-bc-latent": "ToolGen reset w/ BC-Latent", "toolgen-reset-tfn-traj": "ToolGen reset w/ TFN-Traj",
     "toolgen": "ToolGen", "trajopt": "TrajOpt oracle (training tool)", "scripted": "Scripted skill (training tool)",
 }  # fmt: skip
-SETTING_TITLES = {"train": "Training tools", "random-pose": "Random initial pose", "novel": "Novel tools"}
+SETTING_TITLES = {"train": "Training tools", "random-pose": "Random initial pose", "novel": "Novel tools",
+                  "user": "Your tools"}  # fmt: skip
 # The paper's figures (its novel-tool table per task and average; its ablation table's per-setting averages).
 PAPER_NOVEL = {
     "bc-e2e": ((0.49, 0.30), (-0.22, 0.44), (-0.27, 0.20), (0.07, 0.08), (0.02, 0.26)),
@@ -85,7 +86,7 @@ def table_markdown(rows: list[dict]) -> str:
             ablation = PAPER_ABLATION.get(method)
             if paper:
                 average += f" [{_paper(paper[-1])}]"
-            elif ablation:
+            elif ablation and setting in ("train", "random-pose"):
                 average += f" [{_paper(ablation[list(SETTING_TITLES).index(setting)])}]"
             lines.append(f"| {METHOD_TITLES[method]} | " + " | ".join(cells) + f" | {average} |")
         lines.append("")

@@ -14,6 +14,7 @@ from toolgen_eval.config import (
     NEEDS_TOOLGEN,
     REFERENCES,
     SETTINGS,
+    USER_SETTING,
     EvalConfig,
     default_baseline_weights,
     held_out_seeds,
@@ -26,7 +27,7 @@ from toolgen_eval.report import write_report
 _WORKER: dict = {}
 
 
-def plan_episodes(methods, settings, tasks, config: EvalConfig) -> list[EpisodeSpec]:
+def plan_episodes(methods, settings, tasks, config: EvalConfig, tool_meshes=()) -> list[EpisodeSpec]:
     """Every (method, setting, task, tool, held-out goal); the references (scripted skill, TrajOpt oracle) only
     with the training tool (their actions move a tool frame, which a novel tool's random frame makes meaningless)."""
     from toolgen_sim_bridge.library import novel_tools, training_tool
@@ -39,13 +40,20 @@ def plan_episodes(methods, settings, tasks, config: EvalConfig) -> list[EpisodeS
             raise ValueError(f"unknown setting {name!r}; available: {SETTINGS}")
 
     def tools(setting, task):
+        if setting == USER_SETTING:
+            return [str(Path(m).resolve()) for m in tool_meshes]
         return [t.name for t in novel_tools(task)] if setting == "novel" else [training_tool(task).name]
+
+    for mesh in tool_meshes:
+        if not Path(mesh).is_file():
+            raise FileNotFoundError(f"tool mesh {mesh} does not exist")
+    settings = list(settings) + ([USER_SETTING] if tool_meshes else [])
 
     return [
         EpisodeSpec(method, setting, task, tool, seed)
         for method in methods
         for setting in settings
-        if not (method in REFERENCES and setting == "novel")
+        if not (method in REFERENCES and setting in ("novel", USER_SETTING))
         for task in tasks
         for tool in tools(setting, task)
         for seed in held_out_seeds(config.goals_per_tool)
@@ -118,7 +126,8 @@ def gif_sample(specs: list[EpisodeSpec]) -> set[tuple]:
 
 
 def evaluate(methods, settings, tasks, out_dir, config: EvalConfig | None = None, workers: int = 1,
-             weights: str | None = None, baseline_weights: str | None = None, gifs: bool = True) -> dict:  # fmt: skip
+             weights: str | None = None, baseline_weights: str | None = None, gifs: bool = True,
+             tool_meshes=()) -> dict:  # fmt: skip
     from toolgen_planner.config import default_weights
 
     config = config or EvalConfig()
@@ -131,7 +140,7 @@ def evaluate(methods, settings, tasks, out_dir, config: EvalConfig | None = None
     if recorded.is_file() and json.loads(recorded.read_text()) != settings_now:
         raise ValueError(f"{out} holds episodes of another configuration ({recorded}); use another --out")
     recorded.write_text(json.dumps(settings_now, indent=1) + "\n")
-    specs = plan_episodes(methods, settings, tasks, config)
+    specs = plan_episodes(methods, settings, tasks, config, tool_meshes)
     done = finished(log)
     todo = [s for s in specs if s.key not in done]
     with_gif = [gifs and s.key in gif_sample(specs) for s in todo]

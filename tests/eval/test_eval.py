@@ -4,6 +4,7 @@ finished ones on a rerun."""
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -89,3 +90,24 @@ def test_the_trajopt_oracle_optimises_an_episode(tmp_path):
     (row,) = [json.loads(line) for line in (tmp_path / "episodes.jsonl").read_text().splitlines()]
     assert (row["method"], row["tool"], row["trajopt_iterations"]) == ("trajopt", "pin_plain", 1)
     assert 0.0 < row["normalized_chamfer_decrease"] <= 1.0 and row["plan_s"] > 0
+
+
+def test_a_users_tool_mesh_is_evaluated_on_the_held_out_goals(tmp_path):
+    """~1.5 min (two episodes): a rolling pin the user brings (STL in millimetres) next to the training tool, ToolGen
+    on one Roll goal; the mesh is setting 'user'."""
+    import numpy as np
+    import trimesh
+
+    pin = tmp_path / "my_pin.stl"
+    trimesh.creation.cylinder(radius=20.0, height=240.0, sections=32).apply_transform(
+        trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0])
+    ).export(pin)
+    result = run_eval(tmp_path / "out", "--settings", "train", "--tool-mesh", str(pin), "--scale", "0.001",
+                      "--no-gifs")  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    rows = [json.loads(line) for line in (tmp_path / "out" / "episodes.jsonl").read_text().splitlines()]
+    assert [(r["setting"], Path(r["tool"]).name) for r in rows] == [("train", "pin_plain"), ("user", "my_pin.stl")]
+    assert -1.0 < rows[1]["normalized_chamfer_decrease"] <= 1.0
+    assert "## Your tools" in (tmp_path / "out" / "table.md").read_text()
+    missing = run_eval(tmp_path / "out2", "--tool-mesh", str(tmp_path / "nothing.obj"))
+    assert missing.returncode == 2 and "nothing.obj" in missing.stderr
