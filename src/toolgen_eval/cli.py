@@ -36,7 +36,7 @@ def _cmd_eval(args) -> int:
         methods, goals = (methods if args.methods_given else ["toolgen", "tfn-traj"]), 1
     config = EvalConfig(goals_per_tool=goals, reset_samples=args.samples, trajopt_iterations=args.trajopt_iterations,
                         mesh_scale=args.scale, mesh_longest_side_m=args.longest_side,
-                        mesh_friction=args.friction)  # fmt: skip
+                        mesh_friction=args.friction, novel_tools_per_task=args.novel_tools_per_task)  # fmt: skip
     summary = evaluate(methods, settings, args.tasks, args.out, config, args.workers, args.weights,
                        args.baseline_weights, gifs=not args.no_gifs, tool_meshes=args.tool_mesh or ())  # fmt: skip
     print(json.dumps(summary["summary"], indent=1))
@@ -61,6 +61,8 @@ def register(commands, bench) -> None:
                    help="the TrajOpt oracle's budget per episode (~16 s per iteration here)")  # fmt: skip
     p.add_argument("--weights", help="ToolGen checkpoint (default: the shipped weights)")
     p.add_argument("--baseline-weights", help="the baselines' checkpoint (default: data/weights/baselines.pt)")
+    p.add_argument("--novel-tools-per-task", type=int, default=0, metavar="N",
+                   help="only the first N novel tools of each task (the paper used 3; default all)")  # fmt: skip
     p.add_argument("--tool-mesh", nargs="+", metavar="PATH",
                    help="also evaluate these tool meshes (any format of `toolgen tools import`, their own frames) "
                    "on each task's held-out goals: setting 'user'")  # fmt: skip

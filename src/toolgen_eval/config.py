@@ -62,6 +62,7 @@ class EvalConfig:
     reset_samples: int = 3  # ToolGen's G_reset samples
     # The TrajOpt oracle's iterations per episode (~16 s each at 2048 particles on this CPU; the release ran 200).
     trajopt_iterations: int = 20
+    novel_tools_per_task: int = 0  # > 0: only the first this many of each task's novel tools (the paper used 3)
     # Import options of the user's tool meshes (`toolgen tools import`'s): units and friction.
     mesh_scale: float | None = None
     mesh_longest_side_m: float | None = None
@@ -74,4 +75,5 @@ class EvalConfig:
         check_range("steps_per_waypoint", self.steps_per_waypoint, 1, 100, integer=True)
         check_range("reset_samples", self.reset_samples, 1, 64, integer=True)
         check_range("trajopt_iterations", self.trajopt_iterations, 0, 10000, integer=True)
+        check_range("novel_tools_per_task", self.novel_tools_per_task, 0, 1000, integer=True)
         check_range("seed", self.seed, 1, integer=True)

@@ -42,7 +42,9 @@ def plan_episodes(methods, settings, tasks, config: EvalConfig, tool_meshes=()) 
     def tools(setting, task):
         if setting == USER_SETTING:
             return [str(Path(m).resolve()) for m in tool_meshes]
-        return [t.name for t in novel_tools(task)] if setting == "novel" else [training_tool(task).name]
+        if setting == "novel":
+            return [t.name for t in novel_tools(task)][: config.novel_tools_per_task or None]
+        return [training_tool(task).name]
 
     for mesh in tool_meshes:
         if not Path(mesh).is_file():
