@@ -76,7 +76,9 @@ class PerceptionNode(Node):
                 raise FileNotFoundError("parameter 'rig' (the rig calibration YAML) is not set")
             rig = load_rig(self.rig_path)
         except (FileNotFoundError, RigError) as exc:
-            self._status(DiagnosticStatus.ERROR, f"no calibration: {exc}")
+            message = f"no calibration: {exc}"
+            if message != self._last_status[1]:  # logged once; the heartbeat repeats it on perception_status
+                self._status(DiagnosticStatus.ERROR, message)
             return
         self.pipeline = PerceptionPipeline(rig)
         self.sync = CloudSynchroniser([c.name for c in rig.cameras], self.config)

@@ -148,15 +148,15 @@ def test_silent_camera_wrong_frame_and_nan_are_reported_and_the_node_keeps_runni
     assert node.proc.poll() is None
 
 
-def test_missing_rig_file_is_an_error_status_not_a_crash(tmp_path):
-    node = NodeProcess(
-        "toolgen_perception.node", "--ros-args", "-p", f"rig:={tmp_path / 'nope.yaml'}", "-p", "fuse_period_s:=0.2",
-        log_path=tmp_path / "p.log",
-    )  # fmt: skip
+def test_missing_rig_file_is_an_error_status_not_a_crash_and_its_arrival_is_picked_up(tmp_path):
+    rig = tmp_path / "rig.yaml"  # the sim bridge writes it after the perception node started
+    node = NodeProcess("toolgen_perception.node", "--ros-args", "-p", f"rig:={rig}", log_path=tmp_path / "p.log")
     try:
         node.wait_for_output("rig calibration file")
-        time.sleep(0.5)
+        time.sleep(2.0)  # several ticks
         assert node.proc.poll() is None
-        assert "does not exist" in node.output()
+        assert node.output().count("does not exist") == 1  # logged once, not at every tick
+        rig.write_text(make_scene(seed=4, width=64, height=48, focal=50.0).rig.to_yaml())
+        node.wait_for_output("perception ready")
     finally:
         node.stop()
