@@ -25,11 +25,11 @@ from torch.nn import functional as F
 
 from toolgen_common.geometry import axis_angle_to_matrix, matrix_to_axis_angle
 from toolgen_model.config import BaselineConfig, TrainConfig
-from toolgen_model.data import DemoTensors, random_rotations, subset, vertical_rotations
+from toolgen_model.data import DemoTensors, observe_scene, random_rotations
 from toolgen_model.losses import PATH_SCALE
 from toolgen_model.networks import MOMENTS, scene_moments
 from toolgen_model.pointnet2 import PointNet2Encoder, mlp
-from toolgen_model.scene import labels, scene_frame, to_model
+from toolgen_model.scene import labels, to_model
 
 METHODS = ("bc-e2e", "bc-joint", "bc-latent")
 APPROACH_STEPS = 10  # BC-E2E's poses from the parked tool to the reset pose
@@ -146,20 +146,9 @@ def make_baseline_batch(data: DemoTensors, index: torch.Tensor, config: Baseline
     """The demos `index` with the tool parked above the dough: rotations `park_rotations` (B, 3, 3), or (None)
     half in the demo's reset orientation, half uniformly random. `train` None: unaugmented (validation)."""
     B = len(index)
-    dough, goal, steps = data.dough[index], data.goal[index], data.tool_steps[index]
-    if train is not None and train.rotate_scene:
-        R = vertical_rotations(torch.rand(B, generator=g) * 2 * torch.pi)
-        pivot = dough.mean(1, keepdim=True)
-        dough = (dough - pivot) @ R.transpose(1, 2) + pivot
-        goal = (goal - pivot) @ R.transpose(1, 2) + pivot
-        steps = (steps - pivot[:, None]) @ R[:, None].transpose(-1, -2) + pivot[:, None]
+    scene = observe_scene(data, index, config.dough_points, config.goal_points, train, g)
+    steps, centre, radius = scene.steps, scene.centre, scene.radius
     noise = train.cloud_noise_m if train is not None else 0.0
-    cut = train.max_partial_view if train is not None else 0.0
-    dough_obs = subset(dough, config.dough_points, g, cut)
-    goal_obs = subset(goal, config.goal_points, g, cut)
-    dough_obs = dough_obs + noise * torch.randn(dough_obs.shape, generator=g)
-    goal_obs = goal_obs + noise * torch.randn(goal_obs.shape, generator=g)
-    centre, radius = scene_frame(dough_obs, goal_obs)
 
     pick = torch.rand(B, steps.shape[2], generator=g).argsort(1)[:, : config.tool_points]
     truth = torch.gather(steps, 2, pick[:, None, :, None].expand(-1, steps.shape[1], -1, 3))  # (B, H+1, N, 3)
@@ -168,7 +157,7 @@ def make_baseline_batch(data: DemoTensors, index: torch.Tensor, config: Baseline
         random = torch.rand(B, generator=g) < 0.5
         park_rotations = torch.where(random[:, None, None], random_rotations(B, g), torch.eye(3).expand(B, 3, 3))
     reset_centre = at_reset.mean(1, keepdim=True)
-    park_centre = park_positions(dough, g)[:, None]
+    park_centre = park_positions(scene.dough, g)[:, None]
     parked = (at_reset - reset_centre) @ park_rotations.transpose(1, 2) + park_centre
     # The approach: parked -> reset is the rotation park_rotations^T about the centroid, which moves from
     # park_centre to reset_centre; a fraction f of it rotates by f of the angle and moves f of the way.
@@ -179,8 +168,8 @@ def make_baseline_batch(data: DemoTensors, index: torch.Tensor, config: Baseline
     approach = (parked - park_centre)[:, None] @ R_f.transpose(-1, -2) + centre_f
     parked = parked + noise * torch.randn(parked.shape, generator=g)
     return BaselineBatch(
-        dough=to_model(dough_obs, centre, radius),
-        goal=to_model(goal_obs, centre, radius),
+        dough=to_model(scene.dough_obs, centre, radius),
+        goal=to_model(scene.goal_obs, centre, radius),
         parked=to_model(parked, centre, radius),
         approach=to_model(approach, centre, radius),
         reset=to_model(at_reset, centre, radius),

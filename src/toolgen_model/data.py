@@ -110,10 +110,23 @@ def subset(points: torch.Tensor, n: int, g: torch.Generator, max_cut: float = 0.
     return torch.gather(points, 1, index[..., None].expand(-1, -1, 3))
 
 
-def make_batch(
-    data: DemoTensors, index: torch.Tensor, model: ModelConfig, train: TrainConfig | None, g: torch.Generator
-) -> Batch:
-    """The samples `index` of `data`; `train` None gives them unaugmented (validation; still seeded by g)."""
+@dataclass
+class ObservedScene:
+    """The demos' scene as a robot observes it [m]: dough and goal (full, and the observed subsets with noise and
+    partial views), the tool clouds at X_0..X_H (B, H+1, M, 3), all turned by the same augmentation, and the
+    model frame (centre (B, 3), radius (B,)) of the observed clouds."""
+
+    dough: torch.Tensor
+    steps: torch.Tensor
+    dough_obs: torch.Tensor
+    goal_obs: torch.Tensor
+    centre: torch.Tensor
+    radius: torch.Tensor
+
+
+def observe_scene(data: DemoTensors, index: torch.Tensor, dough_points: int, goal_points: int,
+                  train: TrainConfig | None, g: torch.Generator) -> ObservedScene:  # fmt: skip
+    """The samples `index` of `data`, augmented as `train` says (None: unaugmented; still seeded by g)."""
     B = len(index)
     dough, goal, steps = data.dough[index], data.goal[index], data.tool_steps[index]
     if train is not None and train.rotate_scene:
@@ -124,11 +137,23 @@ def make_batch(
         steps = (steps - pivot[:, None]) @ R[:, None].transpose(-1, -2) + pivot[:, None]
     noise = train.cloud_noise_m if train is not None else 0.0
     cut = train.max_partial_view if train is not None else 0.0
-    dough_obs = subset(dough, model.dough_points, g, cut)
-    goal_obs = subset(goal, model.goal_points, g, cut)
+    dough_obs = subset(dough, dough_points, g, cut)
+    goal_obs = subset(goal, goal_points, g, cut)
     dough_obs = dough_obs + noise * torch.randn(dough_obs.shape, generator=g)
     goal_obs = goal_obs + noise * torch.randn(goal_obs.shape, generator=g)
     centre, radius = scene_frame(dough_obs, goal_obs)
+    return ObservedScene(dough, steps, dough_obs, goal_obs, centre, radius)
+
+
+def make_batch(
+    data: DemoTensors, index: torch.Tensor, model: ModelConfig, train: TrainConfig | None, g: torch.Generator
+) -> Batch:
+    """The samples `index` of `data`; `train` None gives them unaugmented (validation; still seeded by g)."""
+    B = len(index)
+    scene = observe_scene(data, index, model.dough_points, model.goal_points, train, g)
+    steps, centre, radius = scene.steps, scene.centre, scene.radius
+    noise = train.cloud_noise_m if train is not None else 0.0
+    cut = train.max_partial_view if train is not None else 0.0
 
     M = steps.shape[2]
     target_index = torch.rand(B, M, generator=g).argsort(1)[:, : model.generated_points]
@@ -146,8 +171,8 @@ def make_batch(
     candidates = canonical_tool(clouds, radius.repeat_interleave(T)).view(B, T, model.tool_points, 3)
     positive = data.tool_index[index]
     return Batch(
-        dough=to_model(dough_obs, centre, radius),
-        goal=to_model(goal_obs, centre, radius),
+        dough=to_model(scene.dough_obs, centre, radius),
+        goal=to_model(scene.goal_obs, centre, radius),
         tool=candidates[torch.arange(B), positive],
         candidates=candidates,
         positive=positive,
