@@ -99,9 +99,12 @@ def plot_curves(history: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     epochs = [h["epoch"] for h in history]
-    terms = [k for k in history[0] if k not in ("epoch", "elapsed_s", "lr", "total")]
+    meta = ("epoch", "elapsed_s", "lr", "total")
     val = [h for h in history if "val_total" in h]
-    metrics = [k for k in (val[-1] if val else {}) if not k.startswith("val_")]
+    # Training losses: what every epoch records (a validated epoch adds val_<loss> and the metrics).
+    terms = [k for k in history[-1] if k not in meta and not k.startswith("val_") and all(k in h for h in history)]
+    terms = [k for k in terms if not val or f"val_{k}" in val[-1]]
+    metrics = [k for k in (val[-1] if val else {}) if k not in meta and not k.startswith("val_") and k not in terms]
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
     for key in terms:
         axes[0].plot(epochs, [h[key] for h in history], label=f"train {key}")
