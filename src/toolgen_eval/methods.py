@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from toolgen_common.geometry import axis_angle_to_matrix
 from toolgen_common.points import check_points
 from toolgen_model.baselines import APPROACH_STEPS, BaselineNet
 from toolgen_model.procrustes import flows_to_motions
@@ -33,8 +34,6 @@ class MethodPlan:
 
 def motion_transforms(motions: torch.Tensor, cloud_m: torch.Tensor, centre, radius) -> np.ndarray:
     """Motions (K, 6) of a model-frame cloud (N, 3) about its centroid -> world (dough-frame) transforms (K, 4, 4)."""
-    from toolgen_common.geometry import axis_angle_to_matrix
-
     R = axis_angle_to_matrix(motions[:, :3].double())
     c_w = (cloud_m.mean(0).double() * radius + centre).expand(len(motions), 3)
     T = torch.eye(4, dtype=torch.float64).repeat(len(motions), 1, 1)
