@@ -39,6 +39,8 @@ NEEDS_TOOLGEN = ("toolgen", "toolgen-reset-bc-latent", "toolgen-reset-tfn-traj",
 SETTINGS = ("train", "random-pose", "novel")
 USER_SETTING = "user"  # a user's tool meshes (--tool-mesh), in their own frames, parked at random poses
 PERIOD = round(1 / TEST_SHARE)
+# EvalConfig fields that only choose which episodes run: a results folder may be extended with more goals or tools.
+SELECTION_FIELDS = ("goals_per_tool", "novel_tools_per_task")
 
 
 SHIPPED_BASELINE_WEIGHTS = Path(__file__).resolve().parents[2] / "data" / "weights" / "baselines.pt"

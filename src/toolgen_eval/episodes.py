@@ -4,6 +4,7 @@ the perception node hands the planner), plan, execute the plan in the simulator 
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -29,10 +30,11 @@ class EpisodeSpec:
 
 
 def run_episode(spec: EpisodeSpec, planner, config, threads: int | None = None, keep: Path | None = None,
-                gif: bool = False) -> dict:  # fmt: skip
+                gif: bool = False, goal_cache: Path | None = None) -> dict:  # fmt: skip
     """The episode's JSON record (spec fields, normalized_chamfer_decrease, timings, tracking figures). `keep`: a
     folder for the episode's clouds (clouds/NAME.npz: the dough at the start and end, the goal, the tool and its
-    start and end poses; the report's pictures of the worst episodes) and, with `gif`, gifs/NAME.gif."""
+    start and end poses; the report's pictures of the worst episodes) and, with `gif`, gifs/NAME.gif.
+    `goal_cache`: a folder where the scoops' simulated goals are kept (see `scoop_goal`)."""
     from toolgen_sim_bridge.demo_generation import worker_sim
     from toolgen_sim_bridge.library import load_library_tool
     from toolgen_sim_bridge.plan_execution import dough_frame, execute_plan, settle
@@ -52,11 +54,9 @@ def run_episode(spec: EpisodeSpec, planner, config, threads: int | None = None, 
         frame_seed = spec.goal_seed if spec.setting == "novel" else None  # a novel tool in a seeded random frame
         tool = load_library_tool(spec.tool, resolution=sim_config.sdf_resolution, frame_seed=frame_seed)
     scripted = scripted_actions(instance, HORIZON, sim_config.max_step_translation_m)
-    if instance.goal is not None:
-        goal = instance.goal
-    else:  # scoops: where the scripted skill with the training tool takes the dough
-        training = load_library_tool(instance.tool_name, resolution=sim_config.sdf_resolution)
-        goal = simulate(sim, instance, training, scripted)[0][-1]
+    goal = instance.goal
+    if goal is None:  # a scoop
+        goal = scoop_goal(sim, instance, scripted, config.profile, goal_cache)
     record = asdict(spec)
     if spec.method == "scripted":
         frames, tool_poses = simulate(sim, instance, tool, scripted)
@@ -106,6 +106,26 @@ def run_episode(spec: EpisodeSpec, planner, config, threads: int | None = None, 
     if keep is not None:
         _keep(Path(keep), spec, frames, tool_poses, goal, tool.points, ncd, gif)
     return record
+
+
+def scoop_goal(sim, instance, scripted, profile: str, cache: Path | None = None) -> np.ndarray:
+    """A scoop's goal: the dough where the scripted skill with the training tool takes it. It depends on the task,
+    the goal seed and the simulator profile only (not on the method, the setting or the tool: the dough settles
+    with the tool lifted out), so with `cache` it is simulated once and kept as CACHE/PROFILE_TASK_SEED.npy."""
+    from toolgen_sim_bridge.library import load_library_tool
+    from toolgen_sim_bridge.rollout import simulate
+
+    path = Path(cache) / f"{profile}_{instance.task}_{instance.seed}.npy" if cache is not None else None
+    if path is not None and path.is_file():
+        return np.load(path)
+    training = load_library_tool(instance.tool_name, resolution=sim.config.sdf_resolution)
+    goal = simulate(sim, instance, training, scripted)[0][-1]
+    if path is not None:  # written whole, then renamed: a worker never reads a half-written goal
+        path.parent.mkdir(parents=True, exist_ok=True)
+        partial = path.with_name(f"{path.stem}.{os.getpid()}.partial.npy")
+        np.save(partial, goal)
+        os.replace(partial, path)
+    return goal
 
 
 def episode_name(spec: EpisodeSpec) -> str:

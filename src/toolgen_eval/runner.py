@@ -13,6 +13,7 @@ from toolgen_eval.config import (
     METHODS,
     NEEDS_TOOLGEN,
     REFERENCES,
+    SELECTION_FIELDS,
     SETTINGS,
     USER_SETTING,
     EvalConfig,
@@ -28,8 +29,10 @@ _WORKER: dict = {}
 
 
 def plan_episodes(methods, settings, tasks, config: EvalConfig, tool_meshes=()) -> list[EpisodeSpec]:
-    """Every (method, setting, task, tool, held-out goal); the references (scripted skill, TrajOpt oracle) only
-    with the training tool (their actions move a tool frame, which a novel tool's random frame makes meaningless)."""
+    """Every (method, setting, task, tool, held-out goal), goal by goal: all episodes of the first goal, then all of
+    the second, ..., so that a run stopped at any point holds the same goals for every method. The references
+    (scripted skill, TrajOpt oracle) only with the training tool (their actions move a tool frame, which a novel
+    tool's random frame makes meaningless)."""
     from toolgen_sim_bridge.library import novel_tools, training_tool
 
     for name in methods:
@@ -53,12 +56,12 @@ def plan_episodes(methods, settings, tasks, config: EvalConfig, tool_meshes=()) 
 
     return [
         EpisodeSpec(method, setting, task, tool, seed)
+        for seed in held_out_seeds(config.goals_per_tool)
         for method in methods
         for setting in settings
         if not (method in REFERENCES and setting in ("novel", USER_SETTING))
         for task in tasks
         for tool in tools(setting, task)
-        for seed in held_out_seeds(config.goals_per_tool)
     ]
 
 
@@ -95,7 +98,7 @@ def _worker_run(spec: EpisodeSpec, config: EvalConfig, weights: str | None, thre
     if "baselines" in _WORKER:
         _WORKER["baselines"].toolgen = _WORKER.get("planner")  # for tfn-traj and the ablations, once loaded
     planner = _WORKER.get("baselines") if spec.method in BASELINES else _WORKER.get("planner")
-    return run_episode(spec, planner, config, threads, keep, gif)
+    return run_episode(spec, planner, config, threads, keep, gif, goal_cache=keep / "goals" if keep else None)
 
 
 def summarise(rows: list[dict]) -> dict:
@@ -116,6 +119,11 @@ def _weights_identity(path: str | Path) -> dict:
     path = Path(path)
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16] if path.is_file() else None
     return {"path": str(path), "sha256": digest}
+
+
+def _episode_identity(settings: dict) -> dict:
+    """What an episode's result depends on: the configuration less the fields that only select episodes."""
+    return {**settings, "config": {k: v for k, v in settings["config"].items() if k not in SELECTION_FIELDS}}
 
 
 def gif_sample(specs: list[EpisodeSpec]) -> set[tuple]:
@@ -139,7 +147,7 @@ def evaluate(methods, settings, tasks, out_dir, config: EvalConfig | None = None
     identity = {"weights": _weights_identity(weights or default_weights()),
                 "baseline_weights": _weights_identity(baseline_weights or default_baseline_weights())}  # fmt: skip
     recorded, settings_now = out / "config.json", {"config": vars(config), **identity}
-    if recorded.is_file() and json.loads(recorded.read_text()) != settings_now:
+    if recorded.is_file() and _episode_identity(json.loads(recorded.read_text())) != _episode_identity(settings_now):
         raise ValueError(f"{out} holds episodes of another configuration ({recorded}); use another --out")
     recorded.write_text(json.dumps(settings_now, indent=1) + "\n")
     specs = plan_episodes(methods, settings, tasks, config, tool_meshes)

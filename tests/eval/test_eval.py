@@ -80,12 +80,50 @@ def test_baselines_run_through_the_harness_and_novel_tools_are_planned(tmp_path)
     assert {s.tool for s in specs} == {"pin_slim", "pin_handled", "pin_french", "pin_fat", "mug_wide", "scraper_bench"}
     assert {s.method for s in specs} == {"toolgen"}
     paper = plan_episodes(["toolgen"], ["novel"], ["cut"], EvalConfig(goals_per_tool=2, novel_tools_per_task=3))
-    assert [(s.tool, s.goal_seed) for s in paper][:3] == [
+    assert [(s.tool, s.goal_seed) for s in paper][:4] == [  # goal by goal: a stopped run is balanced
         ("scraper_bench", 9),
-        ("scraper_bench", 19),
         ("knife_paring", 9),
+        ("knife_long", 9),
+        ("scraper_bench", 19),
     ]
     assert len(paper) == 6
+
+
+def test_a_results_folder_may_grow_by_goals_and_tools_but_not_change_its_episodes():
+    from toolgen_eval.config import EvalConfig
+    from toolgen_eval.runner import _episode_identity
+
+    def identity(config):
+        return _episode_identity({"config": vars(config), "weights": {"sha256": "x"}})
+
+    base = identity(EvalConfig(goals_per_tool=2))
+    assert identity(EvalConfig(goals_per_tool=10, novel_tools_per_task=3)) == base
+    assert identity(EvalConfig(goals_per_tool=2, reset_samples=5)) != base
+
+
+def test_a_scoops_goal_is_simulated_once_per_task_and_seed(tmp_path, monkeypatch):
+    import numpy as np
+
+    import toolgen_sim_bridge.rollout as rollout
+    from toolgen_eval.episodes import scoop_goal
+    from toolgen_sim_bridge.config import sim_config
+    from toolgen_sim_bridge.tasks import sample_task
+
+    calls = []
+
+    def simulate(sim, instance, tool, actions):
+        calls.append(tool.name)
+        return np.full((2, 4, 3), len(calls), np.float32), None
+
+    monkeypatch.setattr(rollout, "simulate", simulate)
+    sim = type("Sim", (), {"config": sim_config("cpu")})()
+    instance = sample_task("small_scoop", 9, 64)
+    first = scoop_goal(sim, instance, None, "cpu", tmp_path)
+    again = scoop_goal(sim, instance, None, "cpu", tmp_path)
+    assert calls == ["spoon_small"] and np.array_equal(first, again) and first.shape == (4, 3)
+    assert [p.name for p in tmp_path.iterdir()] == ["cpu_small_scoop_9.npy"]  # no partial file left
+    scoop_goal(sim, sample_task("small_scoop", 19, 64), None, "cpu", tmp_path)
+    assert len(calls) == 2
 
 
 @pytest.mark.slow
