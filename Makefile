@@ -5,7 +5,7 @@ VENV := $(CURDIR)/.venv
 # Keep DDS discovery on this machine unless the caller chose otherwise.
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
-.PHONY: setup demo test test-slow test-ray lint clean demos train train-baselines examples
+.PHONY: setup demo test test-slow test-ray lint clean demos train train-baselines examples image
 
 setup:
 	@bash scripts/setup.sh
@@ -42,6 +42,10 @@ train: setup
 train-baselines: setup
 	$(VENV)/bin/toolgen train --network baselines --data datasets/demos --out runs/baselines \
 		--config data/weights/baselines_train.yaml --resume --ship data/weights/baselines.pt
+
+# The deployment image (docker/Dockerfile): docker build, or buildah where no Docker engine runs; idempotent.
+image:
+	@bash scripts/build_image.sh
 
 examples: setup
 	$(VENV)/bin/toolgen demos examples datasets/demos --out data/examples
