@@ -144,8 +144,11 @@ def evaluate(methods, settings, tasks, out_dir, config: EvalConfig | None = None
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     log = out / "episodes.jsonl"
+    from toolgen_sim_bridge.config import sim_config
+
     identity = {"weights": _weights_identity(weights or default_weights()),
-                "baseline_weights": _weights_identity(baseline_weights or default_baseline_weights())}  # fmt: skip
+                "baseline_weights": _weights_identity(baseline_weights or default_baseline_weights()),
+                "simulator": sim_config(config.profile).describe()}  # fmt: skip
     recorded, settings_now = out / "config.json", {"config": vars(config), **identity}
     if recorded.is_file() and _episode_identity(json.loads(recorded.read_text())) != _episode_identity(settings_now):
         raise ValueError(f"{out} holds episodes of another configuration ({recorded}); use another --out")

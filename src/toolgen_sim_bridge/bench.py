@@ -18,13 +18,13 @@ import time
 import numpy as np
 
 
-def _measure(batch: int, substeps: int) -> dict:
+def _measure(batch: int, substeps: int, svd: str) -> dict:
     from toolgen_sim_bridge.config import sim_config
     from toolgen_sim_bridge.env import DoughSim, Scene
     from toolgen_sim_bridge.library import load_library_tool
     from toolgen_sim_bridge.tasks import sample_task
 
-    config = sim_config("cpu")
+    config = sim_config("cpu", svd=svd)
     tool = load_library_tool("pin_plain")
     scenes = []
     for b in range(batch):
@@ -48,22 +48,24 @@ def _measure(batch: int, substeps: int) -> dict:
     }
 
 
-def child(mode: str) -> dict:
+def child(mode: str, svd: str) -> dict:
     from toolgen_sim_bridge.runtime import init_taichi
 
     t0 = time.perf_counter()
     init_taichi("cpu")
     init_s = time.perf_counter() - t0
-    single = _measure(1, 320)
+    single = _measure(1, 320, svd)
     out = {"compile_s": init_s + single["first_step_s"]}
     if mode == "full":
         from toolgen_sim_bridge.config import sim_config
         from toolgen_sim_bridge.library import load_library_tool
         from toolgen_sim_bridge.rollout import run_rollout
 
-        batched = _measure(4, 320)
+        batched = _measure(4, 320, svd)
+        episode = (sim_config("cpu", svd=svd), "roll", load_library_tool("pin_plain"))
+        run_rollout(*episode, seed=1)  # compiles the kernels for the task's particle count: not part of an episode
         t0 = time.perf_counter()
-        run_rollout(sim_config("cpu"), "roll", load_library_tool("pin_plain"), seed=0)
+        run_rollout(*episode, seed=0)
         out.update(
             single_ms_per_substep=single["ms_per_substep"],
             particle_substeps_per_s=single["particle_substeps_per_s"],
@@ -75,13 +77,13 @@ def child(mode: str) -> dict:
     return out
 
 
-def run() -> dict:
+def run(svd: str = "jacobi") -> dict:
     with tempfile.TemporaryDirectory(prefix="toolgen-taichi-cache-") as cache:
         env = {**os.environ, "TOOLGEN_TAICHI_CACHE": cache}
         results = []
         for mode in ("full", "warm"):
             proc = subprocess.run(
-                [sys.executable, "-m", "toolgen_sim_bridge.bench", mode], env=env, capture_output=True, text=True
+                [sys.executable, "-m", "toolgen_sim_bridge.bench", mode, svd], env=env, capture_output=True, text=True
             )
             if proc.returncode != 0:
                 raise RuntimeError(f"bench child ({mode}) failed:\n{proc.stderr[-2000:]}")
@@ -89,9 +91,10 @@ def run() -> dict:
     full, warm = results
     from toolgen_sim_bridge.config import sim_config
 
-    config = sim_config("cpu")
+    config = sim_config("cpu", svd=svd)
     return {
         "profile": "cpu",
+        "svd": svd,
         "n_particles": config.n_particles,
         "grid_size": config.grid_size,
         "substeps_per_step": config.substeps_per_step,
@@ -107,5 +110,42 @@ def run() -> dict:
     }
 
 
+def physics(tasks=None, seed: int = 0, threads: int | None = None) -> dict:
+    """The faster SVD against Taichi's (config.svd "jacobi" vs "sifakis"): per task, the scripted skill's 50-step
+    rollout with the training tool under both, the largest particle deviation between them at the end and the
+    normalized Chamfer decrease of each, and the seconds each rollout took."""
+    from toolgen_common import HORIZON, TASKS
+    from toolgen_sim_bridge.config import sim_config
+    from toolgen_sim_bridge.env import DoughSim
+    from toolgen_sim_bridge.library import load_library_tool
+    from toolgen_sim_bridge.rollout import chamfer_scores, simulate
+    from toolgen_sim_bridge.runtime import init_taichi
+    from toolgen_sim_bridge.tasks import sample_task, scripted_actions, task_config
+
+    init_taichi("cpu", cpu_threads=threads)
+    report = {}
+    for task in tasks or TASKS:
+        row, ends = {}, {}
+        for svd in ("sifakis", "jacobi"):  # the original path first: its rollout is the scoops' goal
+            config = task_config(sim_config("cpu", svd=svd), task)
+            instance = sample_task(task, seed, config.n_particles)
+            tool = load_library_tool(instance.tool_name, resolution=config.sdf_resolution)
+            actions = scripted_actions(instance, HORIZON, config.max_step_translation_m)
+            t0 = time.perf_counter()
+            frames, _ = simulate(DoughSim(config, 1), instance, tool, actions)
+            row[f"rollout_s_{svd}"] = round(time.perf_counter() - t0, 2)
+            goal = instance.goal if instance.goal is not None else ends.get("sifakis", frames[-1])  # fmt: skip
+            ends[svd] = frames[-1]
+            row[f"ncd_{svd}"] = round(chamfer_scores(frames[0], frames[-1], goal)[0], 4)
+        deviation = np.linalg.norm(ends["jacobi"] - ends["sifakis"], axis=1)
+        row["max_particle_deviation_mm"] = round(float(deviation.max()) * 1e3, 3)
+        row["p99_particle_deviation_mm"] = round(float(np.percentile(deviation, 99)) * 1e3, 3)
+        row["mean_particle_deviation_mm"] = round(float(deviation.mean()) * 1e3, 4)
+        row["particles_off_by_1mm"] = int((deviation > 1e-3).sum())
+        row["particles"] = len(deviation)
+        report[task] = row
+    return report
+
+
 if __name__ == "__main__":
-    print(json.dumps(child(sys.argv[1])))
+    print(json.dumps(child(sys.argv[1], sys.argv[2])))

@@ -7,8 +7,8 @@ import json
 import sys
 
 from toolgen_common import TASKS
-from toolgen_common.cli_support import EXIT_FAILURE, EXIT_OK, add_benchmark, add_task_argument
-from toolgen_sim_bridge.config import DEFAULT_STEPS_PER_WAYPOINT, PROFILES
+from toolgen_common.cli_support import EXIT_FAILURE, EXIT_OK, add_benchmark, add_task_argument, config_default
+from toolgen_sim_bridge.config import DEFAULT_STEPS_PER_WAYPOINT, PROFILES, SVD_METHODS, SimConfig
 
 ARCHS = ("cpu", "cuda")
 
@@ -130,7 +130,13 @@ def _cmd_demos_oracle(args) -> int:
 def _bench_sim(args) -> dict:
     from toolgen_sim_bridge.bench import run
 
-    return run()
+    return run(args.svd)
+
+
+def _bench_sim_physics(args) -> dict:
+    from toolgen_sim_bridge.bench import physics
+
+    return physics(args.tasks, args.seed)
 
 
 def add_library_argument(parser) -> None:
@@ -240,4 +246,10 @@ def register(commands, bench) -> None:
     p.add_argument("--out", help="write the JSON report here too")
     p.set_defaults(func=_cmd_demos_oracle)
 
-    add_benchmark(bench, "sim", "simulator throughput (particle-substeps/s), compile and episode times", _bench_sim)
+    p = add_benchmark(bench, "sim", "simulator throughput (particle-substeps/s), compile and episode times", _bench_sim)
+    p.add_argument("--svd", choices=SVD_METHODS, default=config_default(SimConfig, "svd"),
+                   help="the particles' SVD (sifakis: Taichi's, the original path)")  # fmt: skip
+    p = add_benchmark(bench, "sim-physics", "the fast SVD against Taichi's: scripted rollouts per task, particle "
+                      "deviation and scores", _bench_sim_physics)  # fmt: skip
+    p.add_argument("--tasks", nargs="+", choices=TASKS, help="default: all four")
+    p.add_argument("--seed", type=int, default=0)

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from toolgen_common.validation import check_range
 
 PROFILES = ("cpu", "paper")
+SVD_METHODS = ("jacobi", "sifakis")
 # Plan execution: bounded simulator steps per waypoint (the public release tracks each waypoint with up to 5).
 DEFAULT_STEPS_PER_WAYPOINT = 5
 
@@ -69,6 +70,9 @@ class SimConfig:
     contact_softness_per_m: float = 0.0  # 0 = hard contact; ~1300 spreads contact over ~2 mm (for gradients)
     sdf_resolution: int = 64  # SDF grid cells per axis for each tool
     max_particle_speed_m_s: float = 5.0  # faster means the state exploded
+    # The particles' 3x3 SVD: "jacobi" (four cyclic sweeps of exact Jacobi rotations, 2.8x faster) or "sifakis"
+    # (Taichi's ti.svd, the original path, kept for checks); both reconstruct F to ~1e-6 in float32.
+    svd: str = "jacobi"
 
     def __post_init__(self):
         if self.contact_margin_m == 0.0:
@@ -102,6 +106,8 @@ class SimConfig:
         m = self.material
         if self.profile not in PROFILES:
             raise SimConfigError(f"unknown profile {self.profile!r}; expected one of {PROFILES}")
+        if self.svd not in SVD_METHODS:
+            raise SimConfigError(f"unknown svd {self.svd!r}; expected one of {SVD_METHODS}")
         positive = {
             "youngs_modulus_pa": m.youngs_modulus_pa,
             "yield_stress_pa": m.yield_stress_pa,
@@ -144,6 +150,7 @@ class SimConfig:
             "step_duration_s": round(self.step_duration_s, 6),
             "cfl": round(self.cfl, 3),
             "tool_mach": round(self.tool_mach, 3),
+            "svd": self.svd,
         }
 
 

@@ -31,6 +31,55 @@ def quat_to_matrix(q):
     )
 
 
+@ti.func
+def jacobi_rotation(S, V, p: ti.template(), q: ti.template()):
+    """Rotate the symmetric S (and accumulate into V) by the Jacobi rotation G in the (p, q) plane that zeroes
+    S[p, q]: S <- G^T S G, V <- V G, updating only the entries G changes."""
+    r = ti.static(3 - p - q)
+    c, s = 1.0, 0.0
+    if ti.abs(S[p, q]) > 1e-12:
+        tau = (S[q, q] - S[p, p]) / (2.0 * S[p, q])
+        t = 1.0 / (tau + ti.sqrt(1.0 + tau * tau)) if tau >= 0 else -1.0 / (-tau + ti.sqrt(1.0 + tau * tau))
+        c = 1.0 / ti.sqrt(1.0 + t * t)
+        s = t * c
+    spp, sqq, spq, spr, sqr = S[p, p], S[q, q], S[p, q], S[p, r], S[q, r]
+    S[p, p] = c * c * spp - 2.0 * c * s * spq + s * s * sqq
+    S[q, q] = s * s * spp + 2.0 * c * s * spq + c * c * sqq
+    S[p, q] = 0.0
+    S[q, p] = 0.0
+    S[p, r] = S[r, p] = c * spr - s * sqr
+    S[q, r] = S[r, q] = s * spr + c * sqr
+    for i in ti.static(range(3)):
+        vp, vq = V[i, p], V[i, q]
+        V[i, p] = c * vp - s * vq
+        V[i, q] = s * vp + c * vq
+    return S, V
+
+
+@ti.func
+def jacobi_svd(A):
+    """U, sig (3-vector), V with A = U diag(sig) V^T: V diagonalises A^T A by four cyclic Jacobi sweeps, U is A V
+    orthonormalised (Gram-Schmidt), sig[2] < 0 where det A < 0. Unsorted. Needs no singular value near 0 (dough's
+    are >= 0.05 after every return mapping)."""
+    S = A.transpose() @ A
+    V = ti.Matrix.identity(ti.f32, 3)
+    for _ in ti.static(range(4)):
+        S, V = jacobi_rotation(S, V, 0, 1)
+        S, V = jacobi_rotation(S, V, 0, 2)
+        S, V = jacobi_rotation(S, V, 1, 2)
+    B = A @ V
+    b0 = ti.Vector([B[0, 0], B[1, 0], B[2, 0]])
+    b1 = ti.Vector([B[0, 1], B[1, 1], B[2, 1]])
+    b2 = ti.Vector([B[0, 2], B[1, 2], B[2, 2]])
+    s0 = b0.norm()
+    u0 = b0 / s0
+    b1 -= u0.dot(b1) * u0
+    s1 = b1.norm()
+    u1 = b1 / s1
+    u2 = u0.cross(u1)
+    return ti.Matrix.cols([u0, u1, u2]), ti.Vector([s0, s1, u2.dot(b2)]), V
+
+
 @ti.data_oriented
 class MPMSolver:
     def __init__(self, config: SimConfig, batch_size: int, n_frames: int, n_pose_slots: int, requires_grad: bool):
@@ -110,13 +159,24 @@ class MPMSolver:
             dt = self.params[3]
             self.F_trial[b, p] = (ti.Matrix.identity(ti.f32, 3) + dt * self.C[b, f_in, p]) @ self.F[b, f_in, p]
 
+    @ti.func
+    def factorise(self, F):
+        """U, sig (3-vector), V of F = U diag(sig) V^T by the configured method (config.svd)."""
+        U, sig, V = ti.Matrix.zero(ti.f32, 3, 3), ti.Vector.zero(ti.f32, 3), ti.Matrix.zero(ti.f32, 3, 3)
+        if ti.static(self.config.svd == "sifakis"):
+            U, S, V = ti.svd(F)
+            sig = ti.Vector([S[0, 0], S[1, 1], S[2, 2]])
+        else:
+            U, sig, V = jacobi_svd(F)
+        return U, sig, V
+
     @ti.kernel
     def svd(self):
-        """U sig V^T = F_trial (Taichi's SVD is an intrinsic that reverse mode cannot see: see svd_grad)."""
+        """U sig V^T = F_trial (reverse mode cannot see through the factorisation: svd_grad)."""
         for b, p in ti.ndrange(self.B, self.N):
-            U, sig, V = ti.svd(self.F_trial[b, p])
+            U, sig, V = self.factorise(self.F_trial[b, p])
             self.U[b, p] = U
-            self.sig[b, p] = ti.Vector([sig[0, 0], sig[1, 1], sig[2, 2]])
+            self.sig[b, p] = sig
             self.V[b, p] = V
 
     @ti.kernel
@@ -138,29 +198,47 @@ class MPMSolver:
             v_term = U @ (S @ ((K * (Vt @ gV - gV.transpose() @ V)) @ Vt))
             self.F_trial.grad[b, p] += u_term + v_term + U @ gS @ Vt
 
+    @ti.func
+    def return_map(self, b, U, sig, V, C):
+        """Plasticity and stress of one particle from the SVD of its trial deformation: the projected deformation
+        F and the affine momentum matrix to scatter."""
+        mu, lam, yield_stress, dt = self.params[0], self.params[1], self.params[2], self.params[3]
+        p_vol = self.p_vol[b]
+        p_mass = p_vol * self.density
+        eps = ti.Vector([ti.log(ti.max(sig[d], 0.05)) for d in ti.static(range(3))])
+        eps_dev = eps - eps.sum() / 3.0
+        dev_norm = ti.sqrt(eps_dev.dot(eps_dev) + 1e-20)
+        excess = ti.max(dev_norm - yield_stress / (2.0 * mu), 0.0)  # von Mises: project onto the yield surface
+        eps_new = eps - excess / dev_norm * eps_dev
+        sig_new = ti.Matrix(
+            [[ti.exp(eps_new[0]), 0.0, 0.0], [0.0, ti.exp(eps_new[1]), 0.0], [0.0, 0.0, ti.exp(eps_new[2])]]
+        )
+        F_new = U @ sig_new @ V.transpose()
+        J = ti.exp(eps_new.sum())
+        kirchhoff = 2.0 * mu * (F_new - U @ V.transpose()) @ F_new.transpose()
+        kirchhoff += ti.Matrix.identity(ti.f32, 3) * lam * J * (J - 1)
+        scale = -dt * p_vol * 4.0 * self.inv_dx * self.inv_dx
+        return F_new, scale * kirchhoff + p_mass * C
+
     @ti.kernel
     def stress(self, f_in: ti.i32, f_out: ti.i32):
         """Plasticity and stress of every particle: F[f_out] and the affine momentum matrix to scatter."""
         for b, p in ti.ndrange(self.B, self.N):
-            mu, lam, yield_stress, dt = self.params[0], self.params[1], self.params[2], self.params[3]
-            p_vol = self.p_vol[b]
-            p_mass = p_vol * self.density
-            U, V, sig = self.U[b, p], self.V[b, p], self.sig[b, p]
-            eps = ti.Vector([ti.log(ti.max(sig[d], 0.05)) for d in ti.static(range(3))])
-            eps_dev = eps - eps.sum() / 3.0
-            dev_norm = ti.sqrt(eps_dev.dot(eps_dev) + 1e-20)
-            excess = ti.max(dev_norm - yield_stress / (2.0 * mu), 0.0)  # von Mises: project onto the yield surface
-            eps_new = eps - excess / dev_norm * eps_dev
-            sig_new = ti.Matrix(
-                [[ti.exp(eps_new[0]), 0.0, 0.0], [0.0, ti.exp(eps_new[1]), 0.0], [0.0, 0.0, ti.exp(eps_new[2])]]
-            )
-            F_new = U @ sig_new @ V.transpose()
+            F_new, affine = self.return_map(b, self.U[b, p], self.sig[b, p], self.V[b, p], self.C[b, f_in, p])
             self.F[b, f_out, p] = F_new
-            J = ti.exp(eps_new.sum())
-            kirchhoff = 2.0 * mu * (F_new - U @ V.transpose()) @ F_new.transpose()
-            kirchhoff += ti.Matrix.identity(ti.f32, 3) * lam * J * (J - 1)
-            scale = -dt * p_vol * 4.0 * self.inv_dx * self.inv_dx
-            self.affine[b, p] = scale * kirchhoff + p_mass * self.C[b, f_in, p]
+            self.affine[b, p] = affine
+
+    @ti.kernel
+    def particle_update(self, f_in: ti.i32, f_out: ti.i32):
+        """trial_strain, svd and stress in one pass, without their scratch fields (forward only: reverse mode
+        recomputes a substep from those fields)."""
+        for b, p in ti.ndrange(self.B, self.N):
+            C = self.C[b, f_in, p]
+            F_trial = (ti.Matrix.identity(ti.f32, 3) + self.params[3] * C) @ self.F[b, f_in, p]
+            U, sig, V = self.factorise(F_trial)
+            F_new, affine = self.return_map(b, U, sig, V, C)
+            self.F[b, f_out, p] = F_new
+            self.affine[b, p] = affine
 
     @ti.func
     def p2g_particle(self, b, p, f_in, origin):
@@ -319,12 +397,13 @@ class MPMSolver:
     # ---- one substep ------------------------------------------------------------------------------
     def substep(self, f_in: int, f_out: int, slot: int) -> None:
         self.clear_grid()
-        self.trial_strain(f_in)
-        self.svd()
-        self.stress(f_in, f_out)
         if self.requires_grad:
+            self.trial_strain(f_in)
+            self.svd()
+            self.stress(f_in, f_out)
             self.p2g(f_in)
         else:
+            self.particle_update(f_in, f_out)
             self.p2g_by_env(f_in)
         self.grid_op(slot)
         self.g2p(f_in, f_out)
