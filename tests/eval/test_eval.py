@@ -156,3 +156,21 @@ def test_a_users_tool_mesh_is_evaluated_on_the_held_out_goals(tmp_path):
     assert "## Your tools" in (tmp_path / "out" / "table.md").read_text()
     missing = run_eval(tmp_path / "out2", "--tool-mesh", str(tmp_path / "nothing.obj"))
     assert missing.returncode == 2 and "nothing.obj" in missing.stderr
+
+
+@pytest.mark.slow
+def test_the_quick_profile_runs_toolgen_next_to_tfn_traj_on_every_task(tmp_path):
+    """~10 min: `--quick` on the shipped weights: one goal per task, ToolGen and TFN-Traj, with the table, the chart
+    and a GIF of each method on the same tool and goal."""
+    result = subprocess.run([sys.executable, "-m", "toolgen_app.cli", "eval", "--quick", "--workers", "2",
+                             "--out", str(tmp_path)], capture_output=True, text=True, timeout=1800)  # fmt: skip
+    assert result.returncode == 0, result.stderr[-3000:]
+    rows = [json.loads(line) for line in (tmp_path / "episodes.jsonl").read_text().splitlines()]
+    assert {(r["method"], r["task"]) for r in rows} == {
+        (m, t) for m in ("toolgen", "tfn-traj") for t in ("roll", "cut", "small_scoop", "large_scoop")
+    }
+    assert all(r["goal_seed"] == 9 and r["waypoints"] == 50 for r in rows)
+    table = (tmp_path / "table.md").read_text()
+    assert "ToolGen" in table and "TFN-Traj" in table
+    gifs = sorted(p.name for p in (tmp_path / "gifs").iterdir())
+    assert "random-pose_roll_pin_plain_9_toolgen.gif" in gifs and "random-pose_roll_pin_plain_9_tfn-traj.gif" in gifs
