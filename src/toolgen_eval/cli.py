@@ -38,7 +38,8 @@ def _cmd_eval(args) -> int:
                         mesh_scale=args.scale, mesh_longest_side_m=args.longest_side,
                         mesh_friction=args.friction, novel_tools_per_task=args.novel_tools_per_task)  # fmt: skip
     summary = evaluate(methods, settings, args.tasks, args.out, config, args.workers, args.weights,
-                       args.baseline_weights, gifs=not args.no_gifs, tool_meshes=args.tool_mesh or ())  # fmt: skip
+                       args.baseline_weights, gifs=not args.no_gifs, tool_meshes=args.tool_mesh or (),
+                       report_only=args.report_only)  # fmt: skip
     print(json.dumps(summary["summary"], indent=1))
     return EXIT_OK
 
@@ -70,6 +71,8 @@ def register(commands, bench) -> None:
     p.add_argument("--friction", type=float, default=0.0, help="friction of the --tool-mesh tools")
     p.add_argument("--no-gifs", action="store_true", help="no GIFs (default: one per method, setting and task, "
                    "every method on the same tool and goal)")  # fmt: skip
+    p.add_argument("--report-only", action="store_true", help="run no episode: write summary.json and the report "
+                   "of the episodes recorded so far (a run in progress or stopped)")  # fmt: skip
     p.add_argument("--workers", type=int, default=1, help="episode processes (each uses 2 / workers threads)")
     p.add_argument("--out", required=True, help="results folder: episodes.jsonl, summary.json")
     p.set_defaults(func=_cmd_eval)

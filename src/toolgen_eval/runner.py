@@ -137,7 +137,9 @@ def gif_sample(specs: list[EpisodeSpec]) -> set[tuple]:
 
 def evaluate(methods, settings, tasks, out_dir, config: EvalConfig | None = None, workers: int = 1,
              weights: str | None = None, baseline_weights: str | None = None, gifs: bool = True,
-             tool_meshes=()) -> dict:  # fmt: skip
+             tool_meshes=(), report_only: bool = False) -> dict:  # fmt: skip
+    """Run the episodes not yet in OUT/episodes.jsonl, then write the summary and the report of the recorded
+    ones. `report_only`: run nothing (the report of a run in progress or stopped)."""
     from toolgen_planner.config import default_weights
 
     config = config or EvalConfig()
@@ -155,7 +157,7 @@ def evaluate(methods, settings, tasks, out_dir, config: EvalConfig | None = None
     recorded.write_text(json.dumps(settings_now, indent=1) + "\n")
     specs = plan_episodes(methods, settings, tasks, config, tool_meshes)
     done = finished(log)
-    todo = [s for s in specs if s.key not in done]
+    todo = [] if report_only else [s for s in specs if s.key not in done]
     with_gif = [gifs and s.key in gif_sample(specs) for s in todo]
     bar = Progress(len(todo), "eval")
     threads = max(1, 2 // workers)
@@ -177,7 +179,7 @@ def evaluate(methods, settings, tasks, out_dir, config: EvalConfig | None = None
             done[(row["method"], row["setting"], row["task"], row["tool"], row["goal_seed"])] = row
             bar.advance(f"{row['method']} {row['setting']} {row['task']} {row['goal_seed']} "
                         f"NCD {row['normalized_chamfer_decrease']:.3f}")  # fmt: skip
-    rows = [done[s.key] for s in specs]
+    rows = [done[s.key] for s in specs if s.key in done]
     summary = {"config": vars(config), "summary": summarise(rows), "files": write_report(rows, out)}
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     return summary

@@ -174,3 +174,17 @@ def test_the_quick_profile_runs_toolgen_next_to_tfn_traj_on_every_task(tmp_path)
     assert "ToolGen" in table and "TFN-Traj" in table
     gifs = sorted(p.name for p in (tmp_path / "gifs").iterdir())
     assert "random-pose_roll_pin_plain_9_toolgen.gif" in gifs and "random-pose_roll_pin_plain_9_tfn-traj.gif" in gifs
+
+
+def test_report_only_summarises_a_stopped_run_without_running_episodes(tmp_path):
+    from toolgen_eval.config import EvalConfig
+    from toolgen_eval.runner import evaluate
+
+    spec = {"method": "toolgen", "setting": "novel", "task": "roll", "goal_seed": 9, "plan_s": 1.0}
+    scores = {"pin_slim": 0.6, "pin_fat": 0.8}
+    rows = [{**spec, "tool": tool, "normalized_chamfer_decrease": ncd} for tool, ncd in scores.items()]
+    (tmp_path / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    summary = evaluate(["toolgen"], ["novel"], ["roll"], tmp_path, EvalConfig(goals_per_tool=10), report_only=True)
+    assert summary["summary"]["toolgen/novel/roll"] == {"mean": 0.7, "std": 0.1, "episodes": 2}
+    assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == 2  # nothing ran
+    assert "0.70 ± 0.10 (2)" in (tmp_path / "table.md").read_text()
