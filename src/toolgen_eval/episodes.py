@@ -95,7 +95,7 @@ def run_episode(spec: EpisodeSpec, planner, config, threads: int | None = None, 
         else:  # a baseline or an ablation (toolgen_eval.methods)
             plan = planner.plan(spec.method, dough - frame[:3, 3], goal - frame[:3, 3], observed_tool)
         poses = plan.tool_poses @ parked  # poses of the tool's own frame in the dough frame
-        execution = execute_plan(sim, instance, tool, poses, config.steps_per_waypoint)
+        execution = execute_plan(sim, instance, tool, poses, config.steps_per_waypoint, settled=True)
         frames, tool_poses = execution.frames, np.asarray(execution.tool_poses)
         record["plan_s"] = round(plan.timings["total_s"], 3)
         record["plan_timings_s"] = {k: round(v, 4) for k, v in plan.timings.items()}

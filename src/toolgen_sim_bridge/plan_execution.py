@@ -98,12 +98,17 @@ def execute_plan(
     tool: Tool,
     plan_in_dough: np.ndarray,
     steps_per_waypoint: int = DEFAULT_STEPS_PER_WAYPOINT,
+    settled: bool = False,
 ) -> PlanExecution:
-    """Settle the dough with the tool parked, teleport it to T_0 = plan[0], track plan[1..H] (dough frame)."""
+    """Settle the dough with the tool parked, teleport it to T_0 = plan[0], track plan[1..H] (dough frame).
+    `settled`: `settle(sim, instance, tool)` has just run (the caller observed the scene to plan): not again."""
     if steps_per_waypoint < 1:
         raise PlanError(f"steps_per_waypoint must be >= 1, got {steps_per_waypoint}")
     plan = check_plan(plan_in_dough)
-    settle(sim, instance, tool)
+    if not settled:
+        settle(sim, instance, tool)
+    elif sim.step_index != 0 or sim.scenes[0].particles is not instance.particles:
+        raise PlanError("settled=True needs the simulator as settle() left it for this instance")
     dough = sim.particles()[0]
     dough_in_world = dough_frame(dough)
     targets = np.stack([np.concatenate(pose_vectors(dough_in_world @ T)) for T in plan])

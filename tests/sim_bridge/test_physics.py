@@ -193,3 +193,26 @@ def test_a_rollout_does_not_depend_on_what_ran_before(DoughSim):
     first = run("cut", 1)
     run("roll", 0)
     assert np.array_equal(run("cut", 1), first)
+
+
+def test_a_plan_executed_on_the_settled_scene_does_not_settle_it_again(DoughSim):
+    """The evaluation settles the scene to observe it, plans, then executes on that same state (settled=True):
+    the same dough as settling again (up to the atomic adds' order), and refused on a simulator not left so."""
+    from toolgen_sim_bridge.plan_execution import PlanError, execute_plan, settle
+
+    instance = sample_task("roll", 0, CONFIG.n_particles)
+    tool = load_library_tool("pin_plain")
+    sim = DoughSim(CONFIG, 1)
+    settle(sim, instance, tool)
+    frame = np.eye(4)
+    frame[:2, 3] = sim.particles()[0][:, :2].mean(0)
+    reset = np.linalg.inv(frame) @ np.block([[Rotation.from_quat(instance.reset_pose[3:]).as_matrix(),
+                                              instance.reset_pose[:3, None]], [np.zeros((1, 3)), 1.0]])  # fmt: skip
+    plan = np.repeat(reset[None], 4, axis=0)
+    plan[1:, 2, 3] -= [0.01, 0.02, 0.03]  # press 3 cm in three waypoints
+    once = execute_plan(sim, instance, tool, plan, settled=True)
+    twice = execute_plan(sim, instance, tool, plan)
+    assert np.abs(once.frames - twice.frames).max() < 1e-4
+    assert np.abs(once.frames[-1] - once.frames[0]).max() > 1e-3  # the press moved the dough
+    with pytest.raises(PlanError, match="settled=True"):
+        execute_plan(sim, instance, tool, plan, settled=True)  # the last execution's steps are in it
