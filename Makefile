@@ -5,7 +5,7 @@ VENV := $(CURDIR)/.venv
 # Keep DDS discovery on this machine unless the caller chose otherwise.
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
-.PHONY: setup demo test test-slow test-ray lint clean demos train train-baselines examples image
+.PHONY: setup demo test test-slow test-ray lint clean demos train train-baselines examples image eval-paper
 
 setup:
 	@bash scripts/setup.sh
@@ -42,6 +42,14 @@ train: setup
 train-baselines: setup
 	$(VENV)/bin/toolgen train --network baselines --data datasets/demos --out runs/baselines \
 		--config data/weights/baselines_train.yaml --resume --ship data/weights/baselines.pt
+
+# The paper's tables (docs/results/paper: table.md, summary.json, results.png, episodes.jsonl; the clouds, GIFs and
+# scoop goals stay there uncommitted): every method and setting, 10 held-out goals per task and tool, 3 novel tools
+# per task, 1560 episodes. Resumable and long (about 15 h here): rerun to continue, commit the folder to keep it.
+EVAL_METHODS := toolgen tfn-traj bc-joint bc-latent bc-e2e toolgen-reset-bc-latent toolgen-reset-tfn-traj scripted trajopt
+eval-paper: setup
+	$(VENV)/bin/toolgen eval --methods $(EVAL_METHODS) --settings novel train random-pose --goals-per-tool 10 \
+		--novel-tools-per-task 3 --workers 2 --out docs/results/paper
 
 # The deployment image (docker/Dockerfile): docker build, or buildah where no Docker engine runs; idempotent.
 image:

@@ -122,8 +122,11 @@ def _weights_identity(path: str | Path) -> dict:
 
 
 def _episode_identity(settings: dict) -> dict:
-    """What an episode's result depends on: the configuration less the fields that only select episodes."""
-    return {**settings, "config": {k: v for k, v in settings["config"].items() if k not in SELECTION_FIELDS}}
+    """What an episode's result depends on: the configuration less the fields that only select episodes, and the
+    weights by their digests (a results folder resumes in another checkout), by their paths only when missing."""
+    weights = {k: v["sha256"] or v["path"] for k, v in settings.items() if k in ("weights", "baseline_weights")}
+    config = {k: v for k, v in settings["config"].items() if k not in SELECTION_FIELDS}
+    return {**settings, **weights, "config": config}
 
 
 def gif_sample(specs: list[EpisodeSpec]) -> set[tuple]:

@@ -93,12 +93,14 @@ def test_a_results_folder_may_grow_by_goals_and_tools_but_not_change_its_episode
     from toolgen_eval.config import EvalConfig
     from toolgen_eval.runner import _episode_identity
 
-    def identity(config):
-        return _episode_identity({"config": vars(config), "weights": {"sha256": "x"}})
+    def identity(config, path="/a/data/weights/toolgen.pt", sha256="x"):
+        return _episode_identity({"config": vars(config), "weights": {"path": path, "sha256": sha256}})
 
     base = identity(EvalConfig(goals_per_tool=2))
     assert identity(EvalConfig(goals_per_tool=10, novel_tools_per_task=3)) == base
     assert identity(EvalConfig(goals_per_tool=2, reset_samples=5)) != base
+    assert identity(EvalConfig(goals_per_tool=2), path="/b/data/weights/toolgen.pt") == base  # another checkout
+    assert identity(EvalConfig(goals_per_tool=2), sha256="y") != base  # other weights
 
 
 def test_a_scoops_goal_is_simulated_once_per_task_and_seed(tmp_path, monkeypatch):
