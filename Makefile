@@ -5,7 +5,7 @@ VENV := $(CURDIR)/.venv
 # Keep DDS discovery on this machine unless the caller chose otherwise.
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
-.PHONY: setup demo test test-slow test-ray lint clean demos train train-baselines examples image eval-paper
+.PHONY: setup demo test test-slow test-ray lint clean demos train train-baselines examples image eval-paper eval-lambda-sweep
 
 setup:
 	@bash scripts/setup.sh
@@ -50,6 +50,12 @@ EVAL_METHODS := toolgen tfn-traj bc-joint bc-latent bc-e2e toolgen-reset-bc-late
 eval-paper: setup
 	$(VENV)/bin/toolgen eval --methods $(EVAL_METHODS) --settings novel train random-pose --goals-per-tool 10 \
 		--novel-tools-per-task 3 --workers 2 --out docs/results/paper
+
+# The appendix's lambda_c x lambda_r sweep (0.01, 0.1, 0.5 each) of ToolGen on the same novel tools, the generated
+# trajectories fixed by the seed: 3 goals per task and tool (324 episodes, about 3.5 h here); resumable.
+eval-lambda-sweep: setup
+	$(VENV)/bin/toolgen eval --lambda-sweep --goals-per-tool 3 --novel-tools-per-task 3 --workers 2 \
+		--out docs/results/lambda-sweep
 
 # The deployment image (docker/Dockerfile): docker build, or buildah where no Docker engine runs; idempotent.
 image:
