@@ -9,7 +9,7 @@ import statistics
 from pathlib import Path
 
 from toolgen_common import TASKS
-from toolgen_eval.config import method_lambdas
+from toolgen_eval.config import SETTINGS, method_lambdas
 
 TASK_TITLES = {"roll": "Roll", "cut": "Cut", "small_scoop": "Small scoop", "large_scoop": "Large scoop"}
 METHOD_TITLES = {
@@ -86,8 +86,8 @@ def table_markdown(rows: list[dict]) -> str:
             ablation = PAPER_ABLATION.get(method)
             if paper:
                 average += f" [{_paper(paper[-1])}]"
-            elif ablation and setting in ("train", "random-pose"):
-                average += f" [{_paper(ablation[list(SETTING_TITLES).index(setting)])}]"
+            elif ablation and setting in SETTINGS:
+                average += f" [{_paper(ablation[SETTINGS.index(setting)])}]"
             lines.append(f"| {METHOD_TITLES[method]} | " + " | ".join(cells) + f" | {average} |")
         lines.append("")
     sweep = {method_lambdas(r["method"]): [] for r in rows if method_lambdas(r["method"])}

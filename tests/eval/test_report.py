@@ -21,6 +21,8 @@ def rows():
                 )
     out.append({"method": "toolgen", "setting": "train", "task": "roll", "tool": "pin_plain", "goal_seed": 9,
                 "normalized_chamfer_decrease": 0.9, "plan_s": 1.2})  # fmt: skip
+    out.append({"method": "toolgen-reset-tfn-traj", "setting": "novel", "task": "cut", "tool": "x", "goal_seed": 9,
+                "normalized_chamfer_decrease": 0.5, "plan_s": 1.1})  # fmt: skip
     return out
 
 
@@ -33,6 +35,8 @@ def test_the_table_has_our_mean_and_std_beside_the_papers_figures():
     assert "| - [0.50 ± 0.40] |" in line  # no small scoop episodes: the paper's figure alone
     training = table[table.index("## Training tools") : table.index("## Novel tools")]
     assert "0.90 ± 0.00 (1) [0.91 ± 0.05]" in training  # the ablation table's training-tool figure
+    ablation = next(ln for ln in novel.splitlines() if ln.startswith("| ToolGen reset w/ TFN-Traj |"))
+    assert ablation.endswith("| 0.50 ± 0.00 (1) [0.36 ± 0.60] |")  # and its novel-tool figure
     assert "| TFN-Traj | 0.10 [0.2] |" in table and "| ToolGen | 1.00 [22.7] |" in table  # medians
 
 
