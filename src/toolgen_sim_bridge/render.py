@@ -103,7 +103,7 @@ def render_contact_sheet(path, rows) -> Path:
         limits = scene_limits(start, goal, end)
         for c, (name, dough) in enumerate([("start", start), ("end (goal faint)", end)]):
             ax = fig.add_subplot(len(rows), 2, 2 * r + c + 1, projection="3d")
-            _panel(ax, f"{task} #{index} {name}", dough, goal if c else None, tool_cloud_world(tool_points, poses[c]),
+            _panel(ax, f"{task} #{index}\n{name}", dough, goal if c else None, tool_cloud_world(tool_points, poses[c]),
                    limits, elevation=VIEW_ELEVATION_DEG[task])  # fmt: skip
     fig.tight_layout()
     path = Path(path)
