@@ -22,7 +22,10 @@ inputs_hash() {
 # The CPU torch wheel, when this machine has it (pip's find-links), goes into the context: PyPI's torch is CUDA.
 for dir in ${PIP_FIND_LINKS:-/opt/wheels}; do
   for wheel in "$dir"/torch-2.13.0*cp311*x86_64.whl; do
-    [ -f "$wheel" ] && [ ! -f "docker/wheels/$(basename "$wheel")" ] && cp "$wheel" docker/wheels/ && log "staged $wheel"
+    if [ -f "$wheel" ] && [ ! -f "docker/wheels/$(basename "$wheel")" ]; then
+      cp "$wheel" docker/wheels/ && log "staged $wheel"
+      trap 'rm -f docker/wheels/torch-*.whl' EXIT  # a 180 MB copy: not left in the checkout after the build
+    fi
   done
 done
 INPUTS="$(inputs_hash)"
