@@ -109,6 +109,18 @@ def orthonormalise(R: torch.Tensor) -> torch.Tensor:
     return U @ D @ Vh
 
 
+def principal_frame(points: torch.Tensor) -> torch.Tensor:
+    """Rotations R (B, 3, 3) whose columns are the principal axes of centred clouds (B, N, 3), largest variance
+    first, each axis signed so the third moment along it is positive; right-handed."""
+    cov = points.transpose(1, 2) @ points / points.shape[1]
+    _, vectors = torch.linalg.eigh(cov.double())  # ascending
+    axes = vectors.flip(-1).to(points.dtype)
+    skew = ((points @ axes) ** 3).mean(1)  # (B, 3)
+    axes = axes * torch.where(skew < 0, -1.0, 1.0)[:, None, :]
+    third = torch.linalg.cross(axes[..., 0], axes[..., 1])
+    return torch.stack([axes[..., 0], axes[..., 1], third], dim=-1)
+
+
 # ---------------------------------------------------------------- SE(3)
 def make_pose(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     """(..., 3, 3), (..., 3) -> (..., 4, 4)."""

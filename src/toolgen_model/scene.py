@@ -14,6 +14,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from toolgen_common.geometry import principal_frame
+
 
 def scene_frame(dough: torch.Tensor, goal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """dough (B, N, 3), goal (B, M, 3) [m] -> centre (B, 3) [m], radius (B,) [m]."""
@@ -31,18 +33,6 @@ def to_model(points: torch.Tensor, centre: torch.Tensor, radius: torch.Tensor) -
 def from_model(points: torch.Tensor, centre: torch.Tensor, radius: torch.Tensor) -> torch.Tensor:
     shape = (-1,) + (1,) * (points.ndim - 2)
     return points * radius.view(*shape, 1) + centre.view(*shape, 3)
-
-
-def principal_frame(points: torch.Tensor) -> torch.Tensor:
-    """Rotations R (B, 3, 3) whose columns are the principal axes of centred clouds (B, N, 3), largest variance
-    first, each axis signed so the third moment along it is positive; right-handed."""
-    cov = points.transpose(1, 2) @ points / points.shape[1]
-    _, vectors = torch.linalg.eigh(cov.double())  # ascending
-    axes = vectors.flip(-1).to(points.dtype)
-    skew = ((points @ axes) ** 3).mean(1)  # (B, 3)
-    axes = axes * torch.where(skew < 0, -1.0, 1.0)[:, None, :]
-    third = torch.linalg.cross(axes[..., 0], axes[..., 1])
-    return torch.stack([axes[..., 0], axes[..., 1], third], dim=-1)
 
 
 def canonical_tool(tool: torch.Tensor, radius: torch.Tensor) -> torch.Tensor:

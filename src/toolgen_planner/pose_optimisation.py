@@ -91,6 +91,29 @@ class ToolCloud:
         return ((local - self.match(local)).pow(2).sum(-1) + 1e-12).sqrt().mean(-1)
 
 
+class ToolFrame:
+    """The tool cloud's centroid and principal axes (geo.principal_frame). The optimisers work on the tool
+    expressed in this frame and map the result back, so a plan does not depend on the frame the tool cloud
+    is given in (where it was parked), and every rotation acts about the tool's centroid."""
+
+    def __init__(self, points: torch.Tensor):
+        self.origin = points.mean(0)
+        self.axes = geo.principal_frame((points - self.origin)[None])[0]  # columns, in the given frame
+
+    def local(self, points: torch.Tensor) -> torch.Tensor:
+        """Points (N, 3) of the given frame -> this frame."""
+        return (points - self.origin) @ self.axes
+
+    def to_local_pose(self, R: torch.Tensor, p: torch.Tensor):
+        """A pose (R (..., 3, 3), p (..., 3)) of the given frame -> the same placement of this frame."""
+        return R @ self.axes, p + R @ self.origin
+
+    def to_given_pose(self, R: torch.Tensor, p: torch.Tensor):
+        """Inverse of to_local_pose."""
+        R_given = R @ self.axes.T
+        return R_given, p - R_given @ self.origin
+
+
 def reset_cost(R, t, tool: ToolCloud, generated0, dough, lambda_collision):
     """J_reset for a batch of poses: R (B, 3, 3), t (B, 3) -> (B,)."""
     B = R.shape[0]
@@ -150,6 +173,12 @@ def _subsample(points: torch.Tensor, n: int, gen: torch.Generator) -> torch.Tens
         return points
     idx = torch.randperm(points.shape[-2], generator=gen)[:n]
     return points[..., idx, :]
+
+
+def _tool_in_own_frame(tool: torch.Tensor, config, gen) -> tuple[ToolFrame, ToolCloud]:
+    points = _subsample(tool, config.max_tool_points, gen)
+    frame = ToolFrame(points)
+    return frame, ToolCloud(frame.local(points))
 
 
 def _random_starts(n, tool, generated0, config, gen):
@@ -426,14 +455,15 @@ def align_reset(
     tool, dough, generated = validate_inputs(tool, observation, np.asarray(generated0)[None], 0)
     gen = torch.Generator().manual_seed(config.seed)
     dough = _subsample(dough, config.max_dough_points, gen)
-    tool = ToolCloud(_subsample(tool, config.max_tool_points, gen))
-    hint = None if rotation_hint is None else _rotation_hint(rotation_hint)
+    frame, tool = _tool_in_own_frame(tool, config, gen)
+    hint = None if rotation_hint is None else _rotation_hint(rotation_hint) @ frame.axes
     start = time.perf_counter()
     with torch.inference_mode(False):
         R0, p0 = _optimise_reset(tool, dough, generated[0], config, gen, hint)
         with torch.no_grad():
             cost = float(reset_cost(R0[None], p0[None], tool, generated[0], dough, config.lambda_collision)[0])
             fit = float(tool.one_way_cd(generated[0][None], R0[None], p0[None])[0])
+        R0, p0 = frame.to_given_pose(R0, p0)
     if not (np.isfinite(cost) and torch.isfinite(R0).all() and torch.isfinite(p0).all()):
         raise OptimisationFailedError(f"non-finite reset pose or cost ({cost})")
     return ResetAlignment(geo.make_pose(R0, p0).double().numpy(), cost, fit, time.perf_counter() - start)
@@ -448,7 +478,7 @@ def align_tool(
     tool, dough, generated = validate_inputs(tool, observation, generated, config.horizon)
     gen = torch.Generator().manual_seed(config.seed)
     dough = _subsample(dough, config.max_dough_points, gen)
-    tool = ToolCloud(_subsample(tool, config.max_tool_points, gen))
+    frame, tool = _tool_in_own_frame(tool, config, gen)
     timings = {}
     with torch.inference_mode(False):
         start = time.perf_counter()
@@ -456,7 +486,7 @@ def align_tool(
             R0, p0 = _optimise_reset(tool, dough, generated[0], config, gen)
         else:
             given = torch.as_tensor(np.asarray(reset_pose), dtype=DTYPE)
-            R0, p0 = given[:3, :3], given[:3, 3]
+            R0, p0 = frame.to_local_pose(given[:3, :3], given[:3, 3])
         timings["reset_s"] = time.perf_counter() - start
         start = time.perf_counter()
         deltas = _optimise_deltas(R0, p0, tool, generated, config, gen)
@@ -464,7 +494,9 @@ def align_tool(
         with torch.no_grad():
             j_reset = float(reset_cost(R0[None], p0[None], tool, generated[0], dough, config.lambda_collision)[0])
             j_delta = float(delta_cost(R0, p0, deltas, tool, generated[1:], config.lambda_regularisation))
-            R, p = compose_deltas(R0, p0, deltas)
+            R, p = frame.to_given_pose(*compose_deltas(R0, p0, deltas))
+            R0, p0 = frame.to_given_pose(R0, p0)
+            deltas = deltas_from_poses(R0, p0, R, p)
     timings["total_s"] = timings["reset_s"] + timings["deltas_s"]
 
     rotations = geo.orthonormalise(torch.cat([R0[None], R]).double())

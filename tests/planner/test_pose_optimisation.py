@@ -46,6 +46,26 @@ def test_reset_recovers_a_known_pose_with_noise_and_partial_clouds(shape, seed):
     assert mm < 2.0 and deg < 2.0, (mm, deg)
 
 
+@pytest.mark.parametrize("shape", ["spatula", "knife"])
+def test_the_plan_does_not_depend_on_the_frame_the_tool_cloud_is_given_in(shape):
+    """The same tool cloud in a frame turned and moved far off (parked elsewhere): the same placements."""
+    p = make_problem(2, shape=shape, n_tool=1500, noise_m=0.001)
+    F = np.eye(4)
+    F[:3, :3] = geo.euler_to_matrix(torch.tensor([2.0, -1.1, 0.4], dtype=torch.float64)).numpy()
+    F[:3, 3] = [0.8, -0.5, 1.2]
+    moved = p.tool @ F[:3, :3].T + F[:3, 3]
+    a = align_tool(p.tool, p.observation, p.generated, seed=4)
+    b = align_tool(moved, p.observation, p.generated, seed=4)
+    placed_a = np.einsum("tij,nj->tni", a.tool_poses[:, :3, :3], p.tool) + a.tool_poses[:, None, :3, 3]
+    placed_b = np.einsum("tij,nj->tni", b.tool_poses[:, :3, :3], moved) + b.tool_poses[:, None, :3, 3]
+    assert np.linalg.norm(placed_a - placed_b, axis=-1).max() < 1e-3  # 1 mm, every point of every step
+    np.testing.assert_allclose(a.delta_poses, b.delta_poses, atol=1e-3)
+    Rs, ps = compose_deltas(
+        torch.tensor(b.reset_pose[:3, :3]), torch.tensor(b.reset_pose[:3, 3]), torch.tensor(b.deltas)
+    )
+    np.testing.assert_allclose(ps.numpy(), b.tool_poses[1:, :3, 3], atol=1e-6)  # deltas of the given frame
+
+
 def test_symmetric_rolling_pin_is_aligned_by_chamfer():
     p = make_problem(3, shape="rolling_pin", n_tool=1500)
     result = align_tool(p.tool, p.observation, p.generated, lambda_collision=0.0)
