@@ -5,7 +5,7 @@ VENV := $(CURDIR)/.venv
 # Keep DDS discovery on this machine unless the caller chose otherwise.
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
-.PHONY: setup demo test test-slow test-ray lint clean demos train train-baselines examples image eval-paper eval-lambda-sweep
+.PHONY: setup demo test test-slow test-ray lint clean demos train train-baselines examples image eval-paper eval-oracle eval-lambda-sweep
 
 setup:
 	@bash scripts/setup.sh
@@ -45,11 +45,18 @@ train-baselines: setup
 
 # The paper's tables (docs/results/paper: table.md, summary.json, results.png, episodes.jsonl; the clouds, GIFs and
 # scoop goals stay there uncommitted): every method and setting, 10 held-out goals per task and tool, 3 novel tools
-# per task, 1560 episodes. Resumable and long (about 15 h here): rerun to continue, commit the folder to keep it.
-EVAL_METHODS := toolgen tfn-traj bc-joint bc-latent bc-e2e toolgen-reset-bc-latent toolgen-reset-tfn-traj scripted trajopt
+# per task, 1440 episodes. Resumable and long (about 14 h here): rerun to continue, commit the folder to keep it.
+EVAL_METHODS := toolgen tfn-traj bc-joint bc-latent bc-e2e toolgen-reset-bc-latent toolgen-reset-tfn-traj scripted
 eval-paper: setup
 	$(VENV)/bin/toolgen eval --methods $(EVAL_METHODS) --settings novel train random-pose --goals-per-tool 10 \
 		--novel-tools-per-task 3 --workers 2 --out docs/results/paper
+
+# The TrajOpt oracle on its own budget (docs/results/oracle): an iteration runs the differentiable simulator at the
+# task's particle count (125 s for Roll's 12800 on one thread here), so 5 iterations on 3 held-out goals per task
+# with the training tools: 12 episodes, about 4 h of one core.
+eval-oracle: setup
+	$(VENV)/bin/toolgen eval --methods trajopt --settings train --goals-per-tool 3 --trajopt-iterations 5 \
+		--workers 2 --out docs/results/oracle
 
 # The appendix's lambda_c x lambda_r sweep (0.01, 0.1, 0.5 each) of ToolGen on the same novel tools, the generated
 # trajectories fixed by the seed: 3 goals per task and tool (324 episodes, about 3.5 h here); resumable.

@@ -59,7 +59,7 @@ def register(commands, bench) -> None:
     p.add_argument("--samples", type=int, default=config_default(EvalConfig, "reset_samples"),
                    help="ToolGen's G_reset samples per plan")  # fmt: skip
     p.add_argument("--trajopt-iterations", type=int, default=config_default(EvalConfig, "trajopt_iterations"),
-                   help="the TrajOpt oracle's budget per episode (~16 s per iteration here)")  # fmt: skip
+                   help="the TrajOpt oracle's budget per episode (125 s per iteration for Roll here)")  # fmt: skip
     p.add_argument("--weights", help="ToolGen checkpoint (default: the shipped weights)")
     p.add_argument("--baseline-weights", help="the baselines' checkpoint (default: data/weights/baselines.pt)")
     p.add_argument("--novel-tools-per-task", type=int, default=0, metavar="N",

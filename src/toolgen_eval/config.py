@@ -32,7 +32,10 @@ def method_lambdas(method: str) -> tuple[float, float] | None:
     return lc, lr
 
 
-REFERENCES = ("trajopt", "scripted")  # act from the task's reset with the training tool: no novel-tool episodes
+# The references act from the task's reset pose with the training tool: the parked pose does not matter (their
+# random-pose episodes would repeat the training-tool ones) and a novel tool's random frame would make their actions
+# meaningless, so they run in the train setting only.
+REFERENCES = ("trajopt", "scripted")
 NEEDS_TOOLGEN = ("toolgen", "toolgen-reset-bc-latent", "toolgen-reset-tfn-traj", "tfn-traj")  # and toolgen@..
 # train: training tools parked above the dough in their reset orientation; random-pose: parked at random poses;
 # novel: each task's novel tools (library.novel_tools) in a seeded random frame, parked at random poses.
@@ -62,7 +65,7 @@ class EvalConfig:
     goals_per_tool: int = 5
     steps_per_waypoint: int = 5  # bounded tracking steps per waypoint (the simulator protocol, K = 5)
     reset_samples: int = 3  # ToolGen's G_reset samples
-    # The TrajOpt oracle's iterations per episode (~16 s each at 2048 particles on this CPU; the release ran 200).
+    # The TrajOpt oracle's iterations per episode (125 s each for Roll's 12800 particles, one thread; release: 200).
     trajopt_iterations: int = 20
     novel_tools_per_task: int = 0  # > 0: only the first this many of each task's novel tools (the paper used 3)
     # Import options of the user's tool meshes (`toolgen tools import`'s): units and friction.

@@ -31,8 +31,7 @@ _WORKER: dict = {}
 def plan_episodes(methods, settings, tasks, config: EvalConfig, tool_meshes=()) -> list[EpisodeSpec]:
     """Every (method, setting, task, tool, held-out goal), goal by goal: all episodes of the first goal, then all of
     the second, ..., so that a run stopped at any point holds the same goals for every method. The references
-    (scripted skill, TrajOpt oracle) only with the training tool (their actions move a tool frame, which a novel
-    tool's random frame makes meaningless)."""
+    (scripted skill, TrajOpt oracle) only in the train setting (config.REFERENCES)."""
     from toolgen_sim_bridge.library import novel_tools, training_tool
 
     for name in methods:
@@ -59,7 +58,7 @@ def plan_episodes(methods, settings, tasks, config: EvalConfig, tool_meshes=()) 
         for seed in held_out_seeds(config.goals_per_tool)
         for method in methods
         for setting in settings
-        if not (method in REFERENCES and setting in ("novel", USER_SETTING))
+        if not (method in REFERENCES and setting != "train")
         for task in tasks
         for tool in tools(setting, task)
     ]

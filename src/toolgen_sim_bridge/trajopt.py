@@ -99,7 +99,7 @@ def optimise_actions(
         gap = nearest_sq_dist(tool_world, states[:, dough_subset].detach()).min(-1).values
         loss = shape + options.contact_weight * gap.sum()
         loss.backward()
-        value = float(loss)
+        value = float(loss.detach())
         result.losses.append(value)
         if value < best:
             best, result.best_iteration = value, iteration

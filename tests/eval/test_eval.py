@@ -79,6 +79,11 @@ def test_baselines_run_through_the_harness_and_novel_tools_are_planned(tmp_path)
     specs = plan_episodes(["toolgen", "scripted"], ["novel"], ["roll"], EvalConfig(goals_per_tool=1))
     assert {s.tool for s in specs} == {"pin_slim", "pin_handled", "pin_french", "pin_fat", "mug_wide", "scraper_bench"}
     assert {s.method for s in specs} == {"toolgen"}
+    references = plan_episodes(["scripted", "trajopt"], ["train", "random-pose"], ["cut"], EvalConfig(goals_per_tool=1))
+    assert {(s.method, s.setting, s.tool) for s in references} == {
+        ("scripted", "train", "knife_chef"),
+        ("trajopt", "train", "knife_chef"),
+    }
     paper = plan_episodes(["toolgen"], ["novel"], ["cut"], EvalConfig(goals_per_tool=2, novel_tools_per_task=3))
     assert [(s.tool, s.goal_seed) for s in paper][:4] == [  # goal by goal: a stopped run is balanced
         ("scraper_bench", 9),

@@ -52,6 +52,19 @@ class Cameras:
             time.sleep(0.05)
         raise AssertionError(f"timed out; statuses: {[s.message for s in self.status[-5:]]}")
 
+    def stream_until(self, predicate, send, timeout=30.0, period=0.5):
+        """Call send() every `period` s, as a camera streams, until predicate(): a set is fused whole only
+        if all its clouds arrive within max_wait_s, which one lone publish under load does not guarantee."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            send()
+            until = min(deadline, time.monotonic() + period)
+            while time.monotonic() < until:
+                if predicate():
+                    return
+                time.sleep(0.05)
+        raise AssertionError(f"timed out; statuses: {[s.message for s in self.status[-5:]]}")
+
     def close(self):
         self.executor.shutdown()
         self.node.destroy_node()
@@ -121,22 +134,25 @@ def test_silent_camera_wrong_frame_and_nan_are_reported_and_the_node_keeps_runni
     scene, cameras, node = setup
     time.sleep(1.6)  # let the previous clouds go stale
     cameras.status.clear()
-    cameras.publish(cameras=(0, 2))
-    cameras.wait(lambda: any(s.level == DiagnosticStatus.WARN and "cam1: silent" in s.message for s in cameras.status))
+    cameras.stream_until(
+        lambda: any(s.level == DiagnosticStatus.WARN and "cam1: silent" in s.message for s in cameras.status),
+        lambda: cameras.publish(cameras=(0, 2)),
+    )
 
     cameras.status.clear()
-    cameras.publish(frames={1: "camera_link"})
     expected = "cam1: cloud in frame 'camera_link', expected 'cam1'"
-    cameras.wait(lambda: any(expected in s.message for s in cameras.status))
+    cameras.stream_until(
+        lambda: any(expected in s.message for s in cameras.status), lambda: cameras.publish(frames={1: "camera_link"})
+    )
+
+    def send_nan():  # a camera delivering only invalid pixels
+        cameras.publish(cameras=(0, 1))
+        nan_cloud = numpy_to_cloud(scene.clouds[2], "cam2", stamp=cameras.node.get_clock().now().to_msg())
+        nan_cloud.data = np.full(len(nan_cloud.data) // 4, np.nan, dtype=np.float32).tobytes()
+        cameras.pubs[2].publish(nan_cloud)
 
     cameras.status.clear()
-    nan_cloud = numpy_to_cloud(scene.clouds[2], "cam2", stamp=cameras.node.get_clock().now().to_msg())
-    raw = np.frombuffer(bytes(nan_cloud.data), dtype=np.float32).copy()
-    raw[:] = np.nan  # a camera delivering only invalid pixels
-    nan_cloud.data = raw.tobytes()
-    cameras.publish(cameras=(0, 1))
-    cameras.pubs[2].publish(nan_cloud)
-    cameras.wait(lambda: any("cam2: no finite points" in s.message for s in cameras.status))
+    cameras.stream_until(lambda: any("cam2: no finite points" in s.message for s in cameras.status), send_nan)
 
     time.sleep(1.6)
     cameras.status.clear()
