@@ -15,6 +15,9 @@ Objectives (one definition, used by both optimisers and for reporting):
   (as in the public release). A delta d_t = (dp, e) in R^6 moves the tool origin by dp and rotates the
   tool about its origin by the extrinsic-xyz Euler angles e (world axes): R_t = E(e) R_{t-1},
   p_t = p_{t-1} + dp; |d_t| is the Euclidean norm of the 6-vector.
+Both optimisers run on the tool expressed in its principal frame (`ToolFrame`: origin at its centroid), so the
+result does not depend on the frame the tool cloud comes in and |d_t| is that of the centroid frame; the returned
+poses and deltas are of the given tool frame.
 
 Two optimisers:
 - "paper": Adam on quaternion + translation from N random starts, quaternion projected back to unit
