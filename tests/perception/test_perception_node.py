@@ -45,12 +45,7 @@ class Cameras:
             self.pubs[k].publish(msg)
 
     def wait(self, predicate, timeout=30.0):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate():
-                return
-            time.sleep(0.05)
-        raise AssertionError(f"timed out; statuses: {[s.message for s in self.status[-5:]]}")
+        self.stream_until(predicate, lambda: None, timeout, period=timeout)
 
     def stream_until(self, predicate, send, timeout=30.0, period=0.5):
         """Call send() every `period` s, as a camera streams, until predicate(): a set is fused whole only
