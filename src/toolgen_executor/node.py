@@ -37,6 +37,7 @@ from rclpy.duration import Duration as RosDuration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.task import Future
+from rclpy.time import Time as RosTime
 from sensor_msgs.msg import JointState
 from toolgen_interfaces.action import ExecuteToolTrajectory
 from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
@@ -101,6 +102,8 @@ class ExecutorNode(Node):
         self._cartesian_pub = self.create_publisher(PoseStamped, CARTESIAN_GOAL_TOPIC, 10)
         sim_time = bool(self.get_parameter("use_sim_time").value)
         self._now = self._ros_seconds if sim_time else time.monotonic
+        self._sim_time = sim_time
+        self._sync_stamp_clock()
         port = RobotPort(
             clock=self._now, sleep=self._ros_sleep if sim_time else time.sleep, send=self._send,
             measure=self._measure,
@@ -120,6 +123,11 @@ class ExecutorNode(Node):
     # ---------------------------------------------------------------- time (wall, or /clock with use_sim_time)
     def _ros_seconds(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
+
+    def _sync_stamp_clock(self) -> None:
+        """Read once per stream how far ROS time is from the streaming clock, so that command stamps keep
+        the planned spacing exactly (reading both clocks per sample would add their jitter to every interval)."""
+        self._stamp_offset_ns = 0 if self._sim_time else self.get_clock().now().nanoseconds - time.monotonic_ns()
 
     def _ros_sleep(self, seconds: float) -> None:
         self.get_clock().sleep_for(RosDuration(seconds=seconds))
@@ -144,10 +152,11 @@ class ExecutorNode(Node):
         """One joint sample, stamped with the time it is meant for."""
         if self.config.output_mode == "joint_state":
             msg = JointState(name=JOINT_NAMES, position=q.tolist(), velocity=dq.tolist())
-            msg.header.stamp = (self.get_clock().now() + RosDuration(seconds=due - self._now())).to_msg()
+            msg.header.stamp = RosTime(nanoseconds=round(due * 1e9) + self._stamp_offset_ns).to_msg()
             self._joint_pub.publish(msg)
 
     def _on_start(self, plan: ExecutionPlan) -> None:
+        self._sync_stamp_clock()
         self.get_logger().info(
             f"executing {len(plan.flange_targets)} waypoints over {plan.trajectory.t[-1]:.1f} s "
             f"(IK {plan.timings['ik_s']:.2f} s, worst limit ratio {plan.report.worst:.3f})"

@@ -175,11 +175,11 @@ def test_cancel_brings_the_arm_to_rest_within_limits(graph):
     assert np.abs(dq[-1]).max() < 1e-6  # at rest
     assert np.all(np.abs(dq) <= DQ_MAX * LIMIT_SCALE + 1e-6)
     # No jump: between consecutive commands (stamped with their planned times) the velocity changes no
-    # faster than the scaled acceleration limit allows (1 % slack for the finite difference).
+    # faster than the scaled acceleration limit allows (0.1 % slack: stamps are the planned times, to the ns).
     dt = np.diff(t)
     assert dt.min() > 0  # stale samples may be skipped, never reordered
     ratio = (np.abs(np.diff(dq, axis=0)) / dt[:, None] / (DDQ_MAX * LIMIT_SCALE)).max(axis=1)
-    assert ratio.max() <= 1.01, (ratio.max(), int(ratio.argmax()), len(ratio))
+    assert ratio.max() <= 1.001, (ratio.max(), int(ratio.argmax()), len(ratio))
 
 
 def test_new_goal_preempts_the_running_one(graph):
