@@ -51,7 +51,7 @@ class PoseOptConfig:
     fast_refine_lr: float = 2e-3
     fast_final_iters: int = 30  # full-resolution polish of the best start
     fast_final_lr: float = 5e-4
-    fast_gn_iters: int = 30  # re-matching converges slowly: 10 left the pin 1-2 mm off the generated path
+    fast_gn_iters: int = 10
     fast_gn_damping: float = 1e-6
     fast_gn_tolerance: float = 1e-4  # stop when a step improves J_delta by less than this fraction
 
