@@ -65,18 +65,22 @@ def grouped(rows: list[dict]) -> dict:
     return groups
 
 
+def _task_header(first_column: str) -> list[str]:
+    return [f"| {first_column} | " + " | ".join(TASK_TITLES[t] for t in TASKS) + " | Average |",
+            "|---" * (len(TASKS) + 2) + "|"]  # fmt: skip
+
+
 def table_markdown(rows: list[dict]) -> str:
     groups = grouped(rows)
     methods = [m for m in METHOD_TITLES if any(r["method"] == m for r in rows)]
     settings = [s for s in SETTING_TITLES if any(r["setting"] == s for r in rows)]
     lines = ["# Normalized Chamfer decrease (mean ± std (episodes)); the paper's figure in brackets", ""]
     for setting in settings:
-        lines += [f"## {SETTING_TITLES[setting]}", "",
-                  "| Method | " + " | ".join(TASK_TITLES[t] for t in TASKS) + " | Average |",
-                  "|---" * (len(TASKS) + 2) + "|"]  # fmt: skip
-        for method in methods:
-            if (method, setting) not in groups:
-                continue
+        present = [m for m in methods if (m, setting) in groups]  # a sweep-only folder has none
+        if not present:
+            continue
+        lines += [f"## {SETTING_TITLES[setting]}", "", *_task_header("Method")]
+        for method in present:
             paper = PAPER_NOVEL.get(method) if setting == "novel" else None
             cells = []
             for i, task in enumerate(TASKS):
@@ -103,14 +107,20 @@ def table_markdown(rows: list[dict]) -> str:
             cells = [_cell(sweep.get((lc, lr), [])) + (f" [{_paper(PAPER_SWEEP[(lc, lr)])}]"
                      if (lc, lr) in PAPER_SWEEP else "") for lr in lrs]  # fmt: skip
             lines.append(f"| {lc:g} | " + " | ".join(cells) + " |")
+        lines += ["", *_task_header("lambda_c, lambda_r")]
+        for method in sorted({r["method"] for r in rows if method_lambdas(r["method"])}, key=method_lambdas):
+            cells = [_cell(groups.get((method, "novel", task), [])) for task in TASKS]
+            lc, lr = method_lambdas(method)
+            lines.append(f"| {lc:g}, {lr:g} | " + " | ".join(cells) + f" | {_cell(groups[(method, 'novel')])} |")
         lines.append("")
-    lines += ["## Inference time per plan (median over episodes; the paper's GPU figure in brackets)", "",
-              "| Method | plan [s] |", "|---|---|"]  # fmt: skip
+    times = {m: [r["plan_s"] for r in rows if r["method"] == m and r.get("plan_s")] for m in methods}
+    if any(times.values()):
+        lines += ["## Inference time per plan (median over episodes; the paper's GPU figure in brackets)", "",
+                  "| Method | plan [s] |", "|---|---|"]  # fmt: skip
     for method in methods:
-        times = [r["plan_s"] for r in rows if r["method"] == method and r.get("plan_s")]
-        if times:
+        if times[method]:
             paper = PAPER_INFERENCE_S.get(method)
-            lines.append(f"| {METHOD_TITLES[method]} | {statistics.median(times):.2f}"
+            lines.append(f"| {METHOD_TITLES[method]} | {statistics.median(times[method]):.2f}"
                          + (f" [{paper:g}]" if paper else "") + " |")  # fmt: skip
     return "\n".join(lines) + "\n"
 

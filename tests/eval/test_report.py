@@ -54,3 +54,5 @@ def test_the_lambda_sweep_gets_its_own_grid():
     grid = table[table.index("## Pose-optimisation weights") :].splitlines()
     assert grid[2] == "| lambda_c / lambda_r | 0.01 | 0.1 | 0.5 |"
     assert grid[5].startswith("| 0.1 | 0.11 ± 0.00 (1) [0.50 ± 0.33] | 0.20 ± 0.00 (1) [0.72 ± 0.27] |")
+    assert "| 0.5, 0.1 | 0.60 ± 0.00 (1) | - | - | - | 0.60 ± 0.00 (1) |" in grid  # per task
+    assert "## Novel tools" not in table and "## Inference time" not in table  # no empty tables
