@@ -3,7 +3,9 @@
 Taichi kernels only; the environment (`env.py`) drives them. Layout: B environments share every kernel
 launch; particle state is stored per frame, `x[b, f, p]`. A forward-only solver keeps two frames and
 ping-pongs between them; a differentiable one keeps one frame per substep (frame s+1 = after substep s)
-so Taichi's reverse mode can run substep by substep backwards, recomputing each substep's grid.
+so Taichi's reverse mode can run substep by substep backwards, recomputing each substep's grid. The
+forward-only substep clears and updates only the grid cells the particles reach (`box`); reverse mode
+works on the whole grid.
 
 Scheme (as PlasticineLab): quadratic B-spline MLS-MPM with APIC; F_trial = (I + dt C) F; von Mises
 return mapping on the Hencky strain (singular values clamped at 0.05); fixed-corotated Kirchhoff stress
@@ -118,6 +120,9 @@ class MPMSolver:
         self.params = ti.field(ti.f32, shape=8)
         self.p_vol = ti.field(ti.f32, shape=B, needs_grad=g)  # particle volume [m^3]: each dough's volume / N
         self.stats = ti.field(ti.f32, shape=(B, 2))  # max speed, non-finite count
+        # The forward substep's grid cells: [box[d, 0], box[d, 1]) per axis d, over every environment.
+        self.box = ti.field(ti.i32, shape=(3, 2))
+        self.env_box = ti.Vector.field(3, ti.i32, shape=(B, 2))
         self.set_material(config)
 
     # ---- parameters -------------------------------------------------------------------------------
@@ -145,6 +150,15 @@ class MPMSolver:
             # Nodes below the mass threshold are not written by grid_op, yet g2p may weigh them (by ~0):
             # stale values from an earlier substep or episode would make rollouts depend on history.
             self.grid_v_out[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
+
+    @ti.kernel
+    def clear_box(self):
+        """clear_grid on the cells the last forward substep wrote (box): the grid is zero again everywhere."""
+        for b, i, j in ti.ndrange(self.B, (self.box[0, 0], self.box[0, 1]), (self.box[1, 0], self.box[1, 1])):
+            for k in range(self.box[2, 0], self.box[2, 1]):
+                self.grid_v_in[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
+                self.grid_m[b, i, j, k] = 0.0
+                self.grid_v_out[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
 
     @ti.kernel
     def clear_grid_grad(self):
@@ -270,8 +284,10 @@ class MPMSolver:
         origin = ti.Vector([self.origin[0], self.origin[1], self.origin[2]])
         ti.loop_config(parallelize=self.B)
         for b in range(self.B):
+            lo, hi = ti.Vector([self.n, self.n, self.n]), ti.Vector([0, 0, 0])
             for p in range(self.N):
                 base, fx, w, p_mass, momentum, affine = self.p2g_particle(b, p, f_in, origin)
+                lo, hi = ti.min(lo, base), ti.max(hi, base + 3)
                 for i, j, k in ti.static(ti.ndrange(3, 3, 3)):
                     offset = ti.Vector([i, j, k])
                     weight = w[i][0] * w[j][1] * w[k][2]
@@ -279,6 +295,7 @@ class MPMSolver:
                     node = base + offset
                     self.grid_v_in[b, node] = self.grid_v_in[b, node] + weight * (momentum + affine @ dpos)
                     self.grid_m[b, node] = self.grid_m[b, node] + weight * p_mass
+            self.env_box[b, 0], self.env_box[b, 1] = lo, hi
 
     @ti.func
     def sdf_lookup(self, b, local):
@@ -330,28 +347,47 @@ class MPMSolver:
                 out = v_tool + rel * (1 - influence) + vt_new * influence
         return out
 
+    @ti.func
+    def grid_node(self, b, i, j, k, slot):
+        """Momentum to velocity, gravity, the tool, the table and the walls at one grid node."""
+        dt, gravity, table_friction = self.params[3], self.params[4], self.params[5]
+        origin = ti.Vector([self.origin[0], self.origin[1], self.origin[2]])
+        m = self.grid_m[b, i, j, k]
+        if m > 1e-15:
+            v = self.grid_v_in[b, i, j, k] / m
+            v[2] -= dt * gravity
+            if self.tool_active[b]:
+                v = self.collide(b, slot, origin + ti.Vector([i, j, k]) * self.dx, v)
+            if k < self.bound and v[2] < 0:  # the table: Coulomb friction, no penetration
+                vt_norm = ti.sqrt(v[0] * v[0] + v[1] * v[1] + 1e-20)
+                scale = ti.max(0.0, 1.0 + table_friction * v[2] / vt_norm)
+                v = ti.Vector([v[0] * scale, v[1] * scale, 0.0])
+            if k > self.n - self.bound and v[2] > 0:
+                v[2] = 0.0
+            if (i < self.bound and v[0] < 0) or (i > self.n - self.bound and v[0] > 0):
+                v[0] = 0.0
+            if (j < self.bound and v[1] < 0) or (j > self.n - self.bound and v[1] > 0):
+                v[1] = 0.0
+            self.grid_v_out[b, i, j, k] = v
+
     @ti.kernel
     def grid_op(self, slot: ti.i32):
         for b, i, j, k in self.grid_m:
-            dt, gravity, table_friction = self.params[3], self.params[4], self.params[5]
-            origin = ti.Vector([self.origin[0], self.origin[1], self.origin[2]])
-            m = self.grid_m[b, i, j, k]
-            if m > 1e-15:
-                v = self.grid_v_in[b, i, j, k] / m
-                v[2] -= dt * gravity
-                if self.tool_active[b]:
-                    v = self.collide(b, slot, origin + ti.Vector([i, j, k]) * self.dx, v)
-                if k < self.bound and v[2] < 0:  # the table: Coulomb friction, no penetration
-                    vt_norm = ti.sqrt(v[0] * v[0] + v[1] * v[1] + 1e-20)
-                    scale = ti.max(0.0, 1.0 + table_friction * v[2] / vt_norm)
-                    v = ti.Vector([v[0] * scale, v[1] * scale, 0.0])
-                if k > self.n - self.bound and v[2] > 0:
-                    v[2] = 0.0
-                if (i < self.bound and v[0] < 0) or (i > self.n - self.bound and v[0] > 0):
-                    v[0] = 0.0
-                if (j < self.bound and v[1] < 0) or (j > self.n - self.bound and v[1] > 0):
-                    v[1] = 0.0
-                self.grid_v_out[b, i, j, k] = v
+            self.grid_node(b, i, j, k, slot)
+
+    @ti.kernel
+    def grid_op_box(self, slot: ti.i32):
+        """grid_op on the cells this substep's p2g_by_env wrote (box: the union of env_box), forward only."""
+        for d in ti.static(range(3)):
+            self.box[d, 0], self.box[d, 1] = self.n, 0
+        ti.loop_config(serialize=True)  # B is small; a parallel loop would race on box
+        for b in range(self.B):
+            for d in ti.static(range(3)):
+                self.box[d, 0] = ti.min(self.box[d, 0], self.env_box[b, 0][d])
+                self.box[d, 1] = ti.max(self.box[d, 1], self.env_box[b, 1][d])
+        for b, i, j in ti.ndrange(self.B, (self.box[0, 0], self.box[0, 1]), (self.box[1, 0], self.box[1, 1])):
+            for k in range(self.box[2, 0], self.box[2, 1]):
+                self.grid_node(b, i, j, k, slot)
 
     @ti.kernel
     def g2p(self, f_in: ti.i32, f_out: ti.i32):
@@ -396,16 +432,18 @@ class MPMSolver:
 
     # ---- one substep ------------------------------------------------------------------------------
     def substep(self, f_in: int, f_out: int, slot: int) -> None:
-        self.clear_grid()
         if self.requires_grad:
+            self.clear_grid()
             self.trial_strain(f_in)
             self.svd()
             self.stress(f_in, f_out)
             self.p2g(f_in)
+            self.grid_op(slot)
         else:
+            self.clear_box()
             self.particle_update(f_in, f_out)
             self.p2g_by_env(f_in)
-        self.grid_op(slot)
+            self.grid_op_box(slot)
         self.g2p(f_in, f_out)
 
     def substep_grad(self, f_in: int, f_out: int, slot: int) -> None:

@@ -216,3 +216,31 @@ def test_a_plan_executed_on_the_settled_scene_does_not_settle_it_again(DoughSim)
     assert np.abs(once.frames[-1] - once.frames[0]).max() > 1e-3  # the press moved the dough
     with pytest.raises(PlanError, match="settled=True"):
         execute_plan(sim, instance, tool, plan, settled=True)  # the last execution's steps are in it
+
+
+def test_the_forward_substep_on_the_particles_cells_equals_the_whole_grid_substep(DoughSim):
+    # The forward substep clears and updates only the grid cells the particles reach: bit for bit the same as
+    # clearing and updating the whole grid, with the pin in contact and after another episode moved the dough.
+    sim = DoughSim(CONFIG, 2)
+    other = sample_task("cut", 1, CONFIG.n_particles)
+    sim.reset([roll_scene(0)[0], roll_scene(1)[0]], settle_steps=2)
+    for action in scripted_actions(other)[:3]:
+        sim.step(np.stack([action, action]))
+    sim.reset([roll_scene(0)[0], roll_scene(1)[0]], settle_steps=1)
+    for action in scripted_actions(roll_scene(0)[1])[:4]:  # pressing into the dough
+        sim.step(np.stack([action, action]))
+    s, f = sim.solver, sim.frame
+    state = {field: field.to_numpy() for field in (s.x, s.v, s.C, s.F)}
+    s.substep(f, 1 - f, 0)
+    boxed = [field.to_numpy()[:, 1 - f] for field in state]
+    for field, values in state.items():
+        field.from_numpy(values)
+    s.clear_grid()
+    s.particle_update(f, 1 - f)
+    s.p2g_by_env(f)
+    s.grid_op(0)
+    s.g2p(f, 1 - f)
+    whole = [field.to_numpy()[:, 1 - f] for field in state]
+    for a, b in zip(boxed, whole, strict=True):
+        assert np.array_equal(a, b)
+    assert not np.array_equal(boxed[0], state[s.x][:, f])  # the substep did move the dough
