@@ -153,6 +153,16 @@ def bar_chart(rows: list[dict], path: Path) -> Path | None:
     return path
 
 
+def worst_per_task(rows: list[dict], method: str = "toolgen") -> dict[str, dict]:
+    """Each task's lowest-scoring episode of `method` (tasks without one are left out)."""
+    worst = {}
+    for task in TASKS:
+        mine = [r for r in rows if r["method"] == method and r["task"] == task]
+        if mine:
+            worst[task] = min(mine, key=lambda r: r["normalized_chamfer_decrease"])
+    return worst
+
+
 def worst_episodes(rows: list[dict], out: Path, method: str = "toolgen") -> Path | None:
     """worst_<method>.png: per task, the method's lowest-scoring episode (start, and end with the goal faint), from
     the clouds the episodes kept (out/clouds)."""
@@ -162,11 +172,7 @@ def worst_episodes(rows: list[dict], out: Path, method: str = "toolgen") -> Path
     from toolgen_sim_bridge.render import render_contact_sheet
 
     sheet = []
-    for task in TASKS:
-        mine = [r for r in rows if r["method"] == method and r["task"] == task]
-        if not mine:
-            continue
-        worst = min(mine, key=lambda r: r["normalized_chamfer_decrease"])
+    for task, worst in worst_per_task(rows, method).items():
         spec = EpisodeSpec(worst["method"], worst["setting"], task, worst["tool"], worst["goal_seed"])
         path = out / "clouds" / f"{episode_name(spec)}.npz"
         if not path.is_file():

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import statistics
+import sys
 from pathlib import Path
 
 from toolgen_common.progress import Progress
@@ -23,7 +24,7 @@ from toolgen_eval.config import (
 )
 from toolgen_eval.episodes import EpisodeSpec
 from toolgen_eval.methods import BASELINES
-from toolgen_eval.report import write_report
+from toolgen_eval.report import worst_per_task, write_report
 
 _WORKER: dict = {}
 
@@ -98,6 +99,22 @@ def _worker_run(spec: EpisodeSpec, config: EvalConfig, weights: str | None, thre
         _WORKER["baselines"].toolgen = _WORKER.get("planner")  # for tfn-traj and the ablations, once loaded
     planner = _WORKER.get("baselines") if spec.method in BASELINES else _WORKER.get("planner")
     return run_episode(spec, planner, config, threads, keep, gif, goal_cache=keep / "goals" if keep else None)
+
+
+def _keep_worst_clouds(rows, out: Path, config: EvalConfig, weights, threads: int, baseline_weights) -> None:
+    """worst_toolgen.png draws each task's worst ToolGen episode from the clouds it kept: one recorded elsewhere (a
+    results folder resumed on another machine keeps only episodes.jsonl) is run again here for them; its recorded
+    score stands, and the replay's is logged beside it."""
+    from toolgen_eval.episodes import episode_name
+
+    for task, worst in worst_per_task(rows).items():
+        spec = EpisodeSpec(worst["method"], worst["setting"], task, worst["tool"], worst["goal_seed"])
+        if (out / "clouds" / f"{episode_name(spec)}.npz").is_file():
+            continue
+        ncd = _worker_run(spec, config, weights, threads, baseline_weights, out)["normalized_chamfer_decrease"]
+        recorded = worst["normalized_chamfer_decrease"]
+        print(f"[eval] {episode_name(spec)} replayed for its clouds: NCD {ncd:.3f} (recorded {recorded:.3f})",
+              file=sys.stderr, flush=True)  # fmt: skip
 
 
 def summarise(rows: list[dict]) -> dict:
@@ -182,6 +199,8 @@ def evaluate(methods, settings, tasks, out_dir, config: EvalConfig | None = None
             bar.advance(f"{row['method']} {row['setting']} {row['task']} {row['goal_seed']} "
                         f"NCD {row['normalized_chamfer_decrease']:.3f}")  # fmt: skip
     rows = [done[s.key] for s in specs if s.key in done]
+    if not report_only:
+        _keep_worst_clouds(rows, out, config, weights, threads, baseline_weights)
     summary = {"config": vars(config), "summary": summarise(rows), "files": write_report(rows, out)}
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     return summary

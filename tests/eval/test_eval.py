@@ -38,6 +38,12 @@ def test_eval_episode_is_recorded_and_resumed(tmp_path):
     assert again.returncode == 0 and "[eval]" not in again.stderr  # nothing left to run
     assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == 1
 
+    (tmp_path / "clouds" / f"{name}.npz").unlink()  # a folder resumed elsewhere: its episodes, not their clouds
+    resumed = run_eval(tmp_path)
+    assert resumed.returncode == 0 and f"{name} replayed for its clouds" in resumed.stderr  # for worst_toolgen.png
+    assert (tmp_path / "clouds" / f"{name}.npz").is_file()
+    assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == 1
+
     other = run_eval(tmp_path, "--samples", "3")  # another configuration: refused, nothing mixed
     assert other.returncode != 0 and "another configuration" in other.stderr
     assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == 1
