@@ -77,8 +77,9 @@ def check_actions(actions: np.ndarray, config: SimConfig) -> None:
 
 
 class DoughSim:
-    """Batched MPM environments. Forward-only by default; `requires_grad=True` keeps every substep's state
-    (memory ~ horizon x substeps x particles x 96 bytes per environment) for `differentiable_rollout`."""
+    """Batched MPM environments. Forward-only by default; `requires_grad=True` keeps one env step's substep
+    states and the state at every step's start, for `differentiable_rollout` (memory per environment about
+    particles x (substeps + horizon) x 96 bytes, gradients included)."""
 
     def __init__(self, config: SimConfig, batch_size: int = 1, requires_grad: bool = False, horizon: int = HORIZON):
         if runtime.initialised_arch() is None:
@@ -89,8 +90,10 @@ class DoughSim:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         self.config, self.B, self.horizon, self.requires_grad = config, batch_size, horizon, requires_grad
         S = config.substeps_per_step
-        frames = horizon * S + 1 if requires_grad else 2
-        self.solver = MPMSolver(config, batch_size, frames, frames if requires_grad else S + 1, requires_grad)
+        if requires_grad:
+            self.solver = MPMSolver(config, batch_size, S + 1, horizon * S + 1, True, n_checkpoints=horizon + 1)
+        else:
+            self.solver = MPMSolver(config, batch_size, 2, S + 1, False)
         self.scenes: tuple[Scene, ...] = ()
         self.frame = 0
         self.step_index = 0
@@ -146,6 +149,8 @@ class DoughSim:
         self._pose[:, 3:] /= np.linalg.norm(self._pose[:, 3:], axis=1, keepdims=True)
         self.frame = 0
         self.step_index = 0
+        if self.requires_grad:
+            s.save_checkpoint(0, 0)
         if settle_steps:
             if self.requires_grad:
                 raise SceneError("settle scenes with a forward-only DoughSim, then start the differentiable one")
@@ -252,39 +257,50 @@ class DoughSim:
 
 
 class _MPMRollout(torch.autograd.Function):
+    """The rollout keeps the state at the start of every env step; the backward pass recomputes one step's
+    substeps from it and back-propagates through them, latest step first."""
+
     @staticmethod
     def forward(ctx, pos, quat, sim: DoughSim):
         s, S = sim.solver, sim.config.substeps_per_step
-        n_sub = pos.shape[1] - 1
-        T = n_sub // S
+        T = (pos.shape[1] - 1) // S
         pos_np = np.zeros((sim.B, s.n_pose_slots, 3), np.float32)
         quat_np = np.zeros((sim.B, s.n_pose_slots, 4), np.float32)
         quat_np[..., 3] = 1
-        pos_np[:, : n_sub + 1] = pos.detach().cpu().numpy()
-        quat_np[:, : n_sub + 1] = quat.detach().cpu().numpy()
+        pos_np[:, : T * S + 1] = pos.detach().cpu().numpy()
+        quat_np[:, : T * S + 1] = quat.detach().cpu().numpy()
         s.tool_pos.from_numpy(pos_np)
         s.tool_quat.from_numpy(quat_np)
-        for sub in range(n_sub):
-            s.substep(sub, sub + 1, sub)
-            if (sub + 1) % S == 0:
-                sim.step_index = (sub + 1) // S - 1
-                sim._check(sub + 1)
+        for step in range(T):
+            _run_step(s, step, S)
+            sim.step_index = step
+            sim._check(S)
+            s.save_checkpoint(S, step + 1)
         sim.step_index = T
-        x = s.x.to_numpy()[:, 0 : n_sub + 1 : S]
-        ctx.sim, ctx.n_sub, ctx.dtype = sim, n_sub, pos.dtype
+        x = s.ckpt_x.to_numpy()[:, : T + 1]
+        ctx.sim, ctx.steps, ctx.dtype = sim, T, pos.dtype
         return torch.from_numpy(x.astype(np.float64)).to(pos.dtype)
 
     @staticmethod
     def backward(ctx, grad_x):
-        sim, n_sub = ctx.sim, ctx.n_sub
+        sim, T = ctx.sim, ctx.steps
         s, S = sim.solver, sim.config.substeps_per_step
-        for f in (s.x, s.v, s.C, s.F, s.tool_pos, s.tool_quat, s.affine, s.p_vol):
+        for f in (s.x, s.v, s.C, s.F, s.tool_pos, s.tool_quat, s.p_vol):
             f.grad.fill(0)
-        x_grad = np.zeros((sim.B, s.n_frames, sim.config.n_particles, 3), np.float32)
-        x_grad[:, 0 : n_sub + 1 : S] = grad_x.detach().cpu().numpy()
-        s.x.grad.from_numpy(x_grad)
-        for sub in reversed(range(n_sub)):
-            s.substep_grad(sub, sub + 1, sub)
-        pos_grad = torch.from_numpy(s.tool_pos.grad.to_numpy()[:, : n_sub + 1]).to(ctx.dtype)
-        quat_grad = torch.from_numpy(s.tool_quat.grad.to_numpy()[:, : n_sub + 1]).to(ctx.dtype)
+        x_grad = grad_x.detach().cpu().numpy().astype(np.float32)
+        for step in reversed(range(T)):
+            _run_step(s, step, S)
+            s.start_step_grads(S, np.ascontiguousarray(x_grad[:, step + 1]))
+            for sub in reversed(range(S)):
+                s.substep_grad(sub, sub + 1, step * S + sub)
+        pos_grad = torch.from_numpy(s.tool_pos.grad.to_numpy()[:, : T * S + 1]).to(ctx.dtype)
+        quat_grad = torch.from_numpy(s.tool_quat.grad.to_numpy()[:, : T * S + 1]).to(ctx.dtype)
         return pos_grad, quat_grad, None
+
+
+def _run_step(solver, step: int, substeps: int) -> None:
+    """One env step of a differentiable rollout from its checkpoint: frames 0..substeps, pose slots from
+    step * substeps."""
+    solver.load_checkpoint(step, 0)
+    for sub in range(substeps):
+        solver.substep(sub, sub + 1, step * substeps + sub)

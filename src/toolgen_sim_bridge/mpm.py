@@ -2,10 +2,11 @@
 
 Taichi kernels only; the environment (`env.py`) drives them. Layout: B environments share every kernel
 launch; particle state is stored per frame, `x[b, f, p]`. A forward-only solver keeps two frames and
-ping-pongs between them; a differentiable one keeps one frame per substep (frame s+1 = after substep s)
-so Taichi's reverse mode can run substep by substep backwards, recomputing each substep's grid. The
-forward-only substep clears and updates only the grid cells the particles reach (`box`); reverse mode
-works on the whole grid.
+ping-pongs between them. A differentiable one keeps one env step's frames (frame s+1 = after substep s) and
+the state at the start of every env step (checkpoints): the backward pass recomputes one step's substeps
+from its checkpoint, then runs Taichi's reverse mode substep by substep backwards, so memory grows with the
+horizon only by one state per step. Every substep clears and updates only the grid cells the particles
+reach (`box`).
 
 Scheme (as PlasticineLab): quadratic B-spline MLS-MPM with APIC; F_trial = (I + dt C) F; von Mises
 return mapping on the Hencky strain (singular values clamped at 0.05); fixed-corotated Kirchhoff stress
@@ -84,7 +85,15 @@ def jacobi_svd(A):
 
 @ti.data_oriented
 class MPMSolver:
-    def __init__(self, config: SimConfig, batch_size: int, n_frames: int, n_pose_slots: int, requires_grad: bool):
+    def __init__(
+        self,
+        config: SimConfig,
+        batch_size: int,
+        n_frames: int,
+        n_pose_slots: int,
+        requires_grad: bool,
+        n_checkpoints: int = 0,
+    ):
         self.config = config
         self.B, self.N, self.n = batch_size, config.n_particles, config.grid_size
         self.n_frames, self.n_pose_slots = n_frames, n_pose_slots
@@ -103,7 +112,7 @@ class MPMSolver:
         self.grid_v_in = ti.field(vec, shape=(B, n, n, n), needs_grad=g)
         self.grid_m = ti.field(ti.f32, shape=(B, n, n, n), needs_grad=g)
         self.grid_v_out = ti.field(vec, shape=(B, n, n, n), needs_grad=g)
-        # Per-substep scratch (recomputed in the backward pass): trial deformation, its SVD, scatter matrix.
+        # Per-substep scratch (reverse mode recomputes it): trial deformation, its SVD, scatter matrix.
         self.F_trial = ti.field(mat, shape=(B, N), needs_grad=g)
         self.U = ti.field(mat, shape=(B, N), needs_grad=g)
         self.sig = ti.field(vec, shape=(B, N), needs_grad=g)
@@ -120,9 +129,14 @@ class MPMSolver:
         self.params = ti.field(ti.f32, shape=8)
         self.p_vol = ti.field(ti.f32, shape=B, needs_grad=g)  # particle volume [m^3]: each dough's volume / N
         self.stats = ti.field(ti.f32, shape=(B, 2))  # max speed, non-finite count
-        # The forward substep's grid cells: [box[d, 0], box[d, 1]) per axis d, over every environment.
+        # The substep's grid cells: [box[d, 0], box[d, 1]) per axis d, over every environment.
         self.box = ti.field(ti.i32, shape=(3, 2))
         self.env_box = ti.Vector.field(3, ti.i32, shape=(B, 2))
+        if n_checkpoints:  # the state at the start of every env step of a differentiable rollout
+            self.ckpt_x = ti.field(vec, shape=(B, n_checkpoints, N))
+            self.ckpt_v = ti.field(vec, shape=(B, n_checkpoints, N))
+            self.ckpt_C = ti.field(mat, shape=(B, n_checkpoints, N))
+            self.ckpt_F = ti.field(mat, shape=(B, n_checkpoints, N))
         self.set_material(config)
 
     # ---- parameters -------------------------------------------------------------------------------
@@ -153,7 +167,7 @@ class MPMSolver:
 
     @ti.kernel
     def clear_box(self):
-        """clear_grid on the cells the last forward substep wrote (box): the grid is zero again everywhere."""
+        """clear_grid on the cells the last substep wrote (box): the grid is zero again everywhere."""
         for b, i, j in ti.ndrange(self.B, (self.box[0, 0], self.box[0, 1]), (self.box[1, 0], self.box[1, 1])):
             for k in range(self.box[2, 0], self.box[2, 1]):
                 self.grid_v_in[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
@@ -161,11 +175,46 @@ class MPMSolver:
                 self.grid_v_out[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
 
     @ti.kernel
-    def clear_grid_grad(self):
-        for b, i, j, k in self.grid_m:
-            self.grid_v_in.grad[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
-            self.grid_m.grad[b, i, j, k] = 0.0
-            self.grid_v_out.grad[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
+    def clear_box_grad(self):
+        """Zero the grid's gradients on this substep's cells (box): its reverse pass reads no others."""
+        for b, i, j in ti.ndrange(self.B, (self.box[0, 0], self.box[0, 1]), (self.box[1, 0], self.box[1, 1])):
+            for k in range(self.box[2, 0], self.box[2, 1]):
+                self.grid_v_in.grad[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
+                self.grid_m.grad[b, i, j, k] = 0.0
+                self.grid_v_out.grad[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
+
+    @ti.kernel
+    def save_checkpoint(self, f: ti.i32, c: ti.i32):
+        for b, p in ti.ndrange(self.B, self.N):
+            self.ckpt_x[b, c, p] = self.x[b, f, p]
+            self.ckpt_v[b, c, p] = self.v[b, f, p]
+            self.ckpt_C[b, c, p] = self.C[b, f, p]
+            self.ckpt_F[b, c, p] = self.F[b, f, p]
+
+    @ti.kernel
+    def load_checkpoint(self, c: ti.i32, f: ti.i32):
+        for b, p in ti.ndrange(self.B, self.N):
+            self.x[b, f, p] = self.ckpt_x[b, c, p]
+            self.v[b, f, p] = self.ckpt_v[b, c, p]
+            self.C[b, f, p] = self.ckpt_C[b, c, p]
+            self.F[b, f, p] = self.ckpt_F[b, c, p]
+
+    @ti.kernel
+    def start_step_grads(self, last: ti.i32, x_grad: ti.types.ndarray()):
+        """Before the reverse pass over one env step (frames 0..last): the state gradient that the later step
+        left at frame 0 moves to frame last, and the loss gradient on the positions there (x_grad, (B, N, 3))
+        is added; the step's other frames start from zero."""
+        for b, p in ti.ndrange(self.B, self.N):
+            gx, gv, gC, gF = self.x.grad[b, 0, p], self.v.grad[b, 0, p], self.C.grad[b, 0, p], self.F.grad[b, 0, p]
+            for f in range(last):
+                self.x.grad[b, f, p] = ti.Vector.zero(ti.f32, 3)
+                self.v.grad[b, f, p] = ti.Vector.zero(ti.f32, 3)
+                self.C.grad[b, f, p] = ti.Matrix.zero(ti.f32, 3, 3)
+                self.F.grad[b, f, p] = ti.Matrix.zero(ti.f32, 3, 3)
+            self.x.grad[b, last, p] = gx + ti.Vector([x_grad[b, p, 0], x_grad[b, p, 1], x_grad[b, p, 2]])
+            self.v.grad[b, last, p] = gv
+            self.C.grad[b, last, p] = gC
+            self.F.grad[b, last, p] = gF
 
     @ti.kernel
     def trial_strain(self, f_in: ti.i32):
@@ -244,8 +293,8 @@ class MPMSolver:
 
     @ti.kernel
     def particle_update(self, f_in: ti.i32, f_out: ti.i32):
-        """trial_strain, svd and stress in one pass, without their scratch fields (forward only: reverse mode
-        recomputes a substep from those fields)."""
+        """trial_strain, svd and stress in one pass, without their scratch fields (the reverse pass recomputes
+        those with the three kernels)."""
         for b, p in ti.ndrange(self.B, self.N):
             C = self.C[b, f_in, p]
             F_trial = (ti.Matrix.identity(ti.f32, 3) + self.params[3] * C) @ self.F[b, f_in, p]
@@ -265,7 +314,8 @@ class MPMSolver:
 
     @ti.kernel
     def p2g(self, f_in: ti.i32):
-        """Scatter with atomics over all particles (differentiable)."""
+        """Scatter with atomics over all particles: the form reverse mode differentiates (p2g.grad); substeps
+        run p2g_by_env."""
         for b, p in ti.ndrange(self.B, self.N):
             origin = ti.Vector([self.origin[0], self.origin[1], self.origin[2]])
             base, fx, w, p_mass, momentum, affine = self.p2g_particle(b, p, f_in, origin)
@@ -279,8 +329,7 @@ class MPMSolver:
     @ti.kernel
     def p2g_by_env(self, f_in: ti.i32):
         """The same scatter, one thread per environment and plain stores (no atomics): several times
-        faster on a CPU, where float atomics are compare-and-swap loops. Forward only: reverse mode needs
-        the atomic form."""
+        faster on a CPU, where float atomics are compare-and-swap loops. Records each environment's cells."""
         origin = ti.Vector([self.origin[0], self.origin[1], self.origin[2]])
         ti.loop_config(parallelize=self.B)
         for b in range(self.B):
@@ -376,8 +425,8 @@ class MPMSolver:
             self.grid_node(b, i, j, k, slot)
 
     @ti.kernel
-    def grid_op_box(self, slot: ti.i32):
-        """grid_op on the cells this substep's p2g_by_env wrote (box: the union of env_box), forward only."""
+    def update_box(self):
+        """box = the union of env_box, the cells this substep's p2g_by_env wrote."""
         for d in ti.static(range(3)):
             self.box[d, 0], self.box[d, 1] = self.n, 0
         ti.loop_config(serialize=True)  # B is small; a parallel loop would race on box
@@ -385,6 +434,10 @@ class MPMSolver:
             for d in ti.static(range(3)):
                 self.box[d, 0] = ti.min(self.box[d, 0], self.env_box[b, 0][d])
                 self.box[d, 1] = ti.max(self.box[d, 1], self.env_box[b, 1][d])
+
+    @ti.kernel
+    def grid_op_box(self, slot: ti.i32):
+        """grid_op on the cells in box (the grid is zero elsewhere); differentiable."""
         for b, i, j in ti.ndrange(self.B, (self.box[0, 0], self.box[0, 1]), (self.box[1, 0], self.box[1, 1])):
             for k in range(self.box[2, 0], self.box[2, 1]):
                 self.grid_node(b, i, j, k, slot)
@@ -413,6 +466,47 @@ class MPMSolver:
             self.x[b, f_out, p] = ti.min(ti.max(self.x[b, f_in, p] + dt * new_v, lo), hi)
 
     @ti.kernel
+    def g2p_grad_by_env(self, f_in: ti.i32, f_out: ti.i32):
+        """Adjoint of g2p written out, one thread per environment with plain stores into the grid's gradient
+        (g2p.grad, Taichi's own, scatters it with float atomics: the reverse pass's costliest kernel). Adds
+        to grid_v_out.grad and x.grad[f_in] from the gradients of x, v and C at f_out."""
+        dt = self.params[3]
+        c = 4 * self.inv_dx
+        origin = ti.Vector([self.origin[0], self.origin[1], self.origin[2]])
+        lo = origin + self.dx
+        hi = origin + (self.n - 3) * self.dx
+        ti.loop_config(parallelize=self.B)
+        for b in range(self.B):
+            for p in range(self.N):
+                xg = (self.x[b, f_in, p] - origin) * self.inv_dx
+                base = ti.cast(ti.floor(xg - 0.5), ti.i32)
+                fx = xg - ti.cast(base, ti.f32)
+                w = [0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1) ** 2, 0.5 * (fx - 0.5) ** 2]
+                dw = [fx - 1.5, -2.0 * (fx - 1.0), fx - 0.5]  # d w / d fx, per axis
+                new_v = ti.Vector.zero(ti.f32, 3)
+                for i, j, k in ti.static(ti.ndrange(3, 3, 3)):
+                    new_v += w[i][0] * w[j][1] * w[k][2] * self.grid_v_out[b, base + ti.Vector([i, j, k])]
+                moved = self.x[b, f_in, p] + dt * new_v
+                unclamped = ti.Vector([ti.cast(lo[d] < moved[d] < hi[d], ti.f32) for d in ti.static(range(3))])
+                g_x = self.x.grad[b, f_out, p] * unclamped
+                g_v = self.v.grad[b, f_out, p] + dt * g_x
+                g_C = self.C.grad[b, f_out, p]
+                g_fx = ti.Vector.zero(ti.f32, 3)
+                for i, j, k in ti.static(ti.ndrange(3, 3, 3)):
+                    node = base + ti.Vector([i, j, k])
+                    dpos = ti.cast(ti.Vector([i, j, k]), ti.f32) - fx
+                    v_node = self.grid_v_out[b, node]
+                    weight = w[i][0] * w[j][1] * w[k][2]
+                    d_weight = ti.Vector(
+                        [dw[i][0] * w[j][1] * w[k][2], w[i][0] * dw[j][1] * w[k][2], w[i][0] * w[j][1] * dw[k][2]]
+                    )
+                    g_C_dpos = g_C @ dpos
+                    self.grid_v_out.grad[b, node] = self.grid_v_out.grad[b, node] + weight * (g_v + c * g_C_dpos)
+                    g_fx += d_weight * (g_v.dot(v_node) + c * v_node.dot(g_C_dpos))
+                    g_fx -= c * weight * (g_C.transpose() @ v_node)
+                self.x.grad[b, f_in, p] = self.x.grad[b, f_in, p] + g_x + g_fx * self.inv_dx
+
+    @ti.kernel
     def measure(self, f: ti.i32):
         """stats[b] = (max particle speed, number of non-finite values) of frame f."""
         for b in range(self.B):
@@ -432,33 +526,28 @@ class MPMSolver:
 
     # ---- one substep ------------------------------------------------------------------------------
     def substep(self, f_in: int, f_out: int, slot: int) -> None:
-        if self.requires_grad:
-            self.clear_grid()
-            self.trial_strain(f_in)
-            self.svd()
-            self.stress(f_in, f_out)
-            self.p2g(f_in)
-            self.grid_op(slot)
-        else:
-            self.clear_box()
-            self.particle_update(f_in, f_out)
-            self.p2g_by_env(f_in)
-            self.grid_op_box(slot)
+        self.clear_box()
+        self.particle_update(f_in, f_out)
+        self.p2g_by_env(f_in)
+        self.update_box()
+        self.grid_op_box(slot)
         self.g2p(f_in, f_out)
 
     def substep_grad(self, f_in: int, f_out: int, slot: int) -> None:
-        """Reverse of `substep`: recompute this substep's grid, then back-propagate through it."""
-        self.clear_grid()
-        self.clear_grid_grad()
-        for scratch in (self.F_trial, self.U, self.sig, self.V, self.affine):
-            scratch.grad.fill(0)
+        """Reverse of `substep` (frames f_in and f_out hold its forward values): recompute its scratch fields
+        and its grid, then back-propagate through it."""
+        self.clear_box()
         self.trial_strain(f_in)
         self.svd()
         self.stress(f_in, f_out)
-        self.p2g(f_in)
-        self.grid_op(slot)
-        self.g2p.grad(f_in, f_out)
-        self.grid_op.grad(slot)
+        self.p2g_by_env(f_in)
+        self.update_box()
+        self.grid_op_box(slot)
+        self.clear_box_grad()
+        for scratch in (self.F_trial, self.U, self.sig, self.V, self.affine):
+            scratch.grad.fill(0)
+        self.g2p_grad_by_env(f_in, f_out)
+        self.grid_op_box.grad(slot)
         self.p2g.grad(f_in)
         self.stress.grad(f_in, f_out)
         self.svd_grad()

@@ -45,7 +45,7 @@ _SIMS: dict = {}
 
 def _differentiable_sim(config: SimConfig, horizon: int) -> DoughSim:
     key = (config, horizon)
-    if key not in _SIMS:  # building one costs kernel loading and ~2.5 GB at the cpu profile: keep it
+    if key not in _SIMS:  # building one loads the reverse-mode kernels (minutes when not cached): keep it
         _SIMS.clear()
         _SIMS[key] = DoughSim(config, 1, requires_grad=True, horizon=horizon)
     return _SIMS[key]

@@ -36,6 +36,11 @@ def test_action_gradients_match_finite_differences():
         sim.reset([scene])
         return sim.differentiable_rollout(actions)  # (1, 4, N, 3): the dough after every step
 
+    # Each rollout starts from the reset state (the rollout keeps it as its first checkpoint).
+    start_actions = torch.tensor([[[0.002, 0.0, -0.003, 0.0, 0.0, 0.0]] * 3], dtype=torch.float64)
+    first = rollout(start_actions)
+    assert torch.equal(first, sim.differentiable_rollout(start_actions))
+
     def to_goal(actions):
         states = rollout(actions)
         return ((states[:, -1] - goal) ** 2).sum(-1).mean() + 0.1 * ((states[:, 1] - goal) ** 2).sum(-1).mean()
@@ -87,3 +92,42 @@ def test_trajopt_oracle_lowers_its_loss_and_respects_the_limits():
     assert min(result.losses) < result.losses[0]
     check_actions(result.actions, config)
     assert result.actions.shape == (3, 6) and not np.array_equal(result.actions, start)
+
+
+def test_the_written_out_g2p_adjoint_equals_taichis():
+    # The reverse pass uses g2p_grad_by_env, an adjoint written by hand for speed; Taichi's own g2p.grad is
+    # the reference. The state is a substep of the pin pressing into the dough.
+    from toolgen_sim_bridge.runtime import init_taichi
+
+    init_taichi("cpu")
+    from toolgen_sim_bridge.env import DoughSim, Scene
+    from toolgen_sim_bridge.library import load_library_tool
+
+    rng = np.random.default_rng(0)
+    particles = rng.uniform([-0.03, -0.03, 0.0], [0.03, 0.03, 0.03], (CONFIG.n_particles, 3)).astype(np.float32)
+    pin = load_library_tool("pin_plain", resolution=CONFIG.sdf_resolution)
+    sim = DoughSim(CONFIG, 1, requires_grad=True, horizon=1)
+    sim.reset([Scene(particles, 0.06 * 0.06 * 0.03, pin, np.array([0, 0, 0.035, 0, 0, 0, 1.0]))])
+    sim.differentiable_rollout(torch.tensor([[[0.001, 0.001, -0.0035, 0.0, 0.02, 0.0]]], dtype=torch.float64))
+    s, f = sim.solver, 4
+    s.clear_box()
+    s.particle_update(f, f + 1)
+    s.p2g_by_env(f)
+    s.update_box()
+    s.grid_op_box(f)
+    assert np.abs(s.grid_v_out.to_numpy()).max() > 0.01  # the grid moves
+    seeds = {field: rng.normal(size=field.grad.to_numpy().shape).astype(np.float32) for field in (s.x, s.v, s.C)}
+
+    def adjoint(kernel):
+        for field in (s.x, s.v, s.C, s.grid_v_out):
+            field.grad.fill(0)
+        for field, seed in seeds.items():
+            values = np.zeros_like(seed)
+            values[:, f + 1] = seed[:, f + 1]
+            field.grad.from_numpy(values)
+        kernel(f, f + 1)
+        return s.grid_v_out.grad.to_numpy(), s.x.grad.to_numpy()[:, f]
+
+    for ours, reference in zip(adjoint(s.g2p_grad_by_env), adjoint(s.g2p.grad), strict=True):
+        assert np.abs(reference).max() > 0
+        assert np.abs(ours - reference).max() <= 1e-5 * np.abs(reference).max()
