@@ -1,6 +1,7 @@
-"""`toolgen bench sim --json`: simulator throughput, episode time and Taichi compile times.
+"""`toolgen bench sim --json`: simulator throughput, episode time and Taichi compile times; `toolgen bench
+episodes`: evaluation episodes batched in one simulator against one after another.
 
-The parent process runs two children with the same fresh compile cache: the first compiles cold and then
+`bench sim`: the parent process runs two children with the same fresh compile cache: the first compiles cold and then
 measures throughput, the second measures the warm (cached) start. Taichi initialises once per process,
 hence the children.
 """
@@ -145,6 +146,59 @@ def physics(tasks=None, seed: int = 0, threads: int | None = None) -> dict:
         row["particles"] = len(deviation)
         report[task] = row
     return report
+
+
+def episodes(task: str = "roll", batch: int = 4, threads: int | None = None) -> dict:
+    """Evaluation episodes batched in one simulator against the same episodes one after another: `batch`
+    episodes of `task` (seeds 0.., the task's training and novel tools in turn, parked at random), each executing
+    the scripted skill's tool poses as a plan with the paper's protocol (`execute_plans`). Reports episodes per
+    hour of both and how far their dough frames end up apart."""
+    from toolgen_common import HORIZON
+    from toolgen_common.poses import pose_matrix
+    from toolgen_sim_bridge.config import sim_config
+    from toolgen_sim_bridge.env import DoughSim
+    from toolgen_sim_bridge.library import load_library_tool, novel_tools, training_tool
+    from toolgen_sim_bridge.motion import end_pose
+    from toolgen_sim_bridge.plan_execution import dough_frame, execute_plan, execute_plans
+    from toolgen_sim_bridge.runtime import init_taichi
+    from toolgen_sim_bridge.tasks import sample_task, scripted_actions, task_config
+
+    init_taichi("cpu", cpu_threads=threads)
+    config = task_config(sim_config("cpu"), task)
+    specs = [training_tool(task), *novel_tools(task)]
+    tools = [load_library_tool(specs[b % len(specs)].name, resolution=config.sdf_resolution) for b in range(batch)]
+    instances = [sample_task(task, b, config.n_particles, random_initial_pose=True) for b in range(batch)]
+    plans = []
+    for instance in instances:  # the scripted skill's poses, in the dough frame of the unsettled dough
+        poses = [instance.reset_pose[None]]
+        for action in scripted_actions(instance, HORIZON, config.max_step_translation_m):
+            poses.append(end_pose(poses[-1], action[None], config.substeps_per_step))
+        to_dough = np.linalg.inv(dough_frame(instance.particles))
+        plans.append(np.stack([to_dough @ pose_matrix(p[0, :3], p[0, 3:]) for p in poses]))
+    single, batched = DoughSim(config, 1), DoughSim(config, batch)
+    execute_plan(single, instances[0], tools[0], plans[0][:2])  # compiles the kernels: not part of an episode
+    execute_plans(batched, instances, tools, [plan[:2] for plan in plans])
+    t0 = time.perf_counter()
+    one_by_one = [execute_plan(single, i, t, p) for i, t, p in zip(instances, tools, plans, strict=True)]
+    sequential_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    together = execute_plans(batched, instances, tools, plans)
+    batched_s = time.perf_counter() - t0
+    deviation = max(float(np.abs(a.frames - b.frames).max()) for a, b in zip(one_by_one, together, strict=True))
+    return {
+        "task": task,
+        "n_particles": config.n_particles,
+        "batch": batch,
+        "threads": threads or os.cpu_count(),
+        "tools": [tool.name for tool in tools],
+        "sim_steps": [execution.steps for execution in together],
+        "sequential_s": round(sequential_s, 2),
+        "batched_s": round(batched_s, 2),
+        "sequential_episodes_per_h": round(batch * 3600 / sequential_s, 1),
+        "batched_episodes_per_h": round(batch * 3600 / batched_s, 1),
+        "speedup": round(sequential_s / batched_s, 3),
+        "max_frame_deviation_mm": round(deviation * 1e3, 5),
+    }
 
 
 if __name__ == "__main__":

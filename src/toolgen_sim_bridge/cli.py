@@ -133,6 +133,12 @@ def _bench_sim(args) -> dict:
     return run(args.svd)
 
 
+def _bench_episodes(args) -> dict:
+    from toolgen_sim_bridge.bench import episodes
+
+    return episodes(args.task, args.batch, args.threads)
+
+
 def _bench_sim_physics(args) -> dict:
     from toolgen_sim_bridge.bench import physics
 
@@ -249,6 +255,11 @@ def register(commands, bench) -> None:
     p = add_benchmark(bench, "sim", "simulator throughput (particle-substeps/s), compile and episode times", _bench_sim)
     p.add_argument("--svd", choices=SVD_METHODS, default=config_default(SimConfig, "svd"),
                    help="the particles' SVD (sifakis: Taichi's, the original path)")  # fmt: skip
+    p = add_benchmark(bench, "episodes", "evaluation episodes batched in one simulator against one after another: "
+                      "episodes per hour of both", _bench_episodes)  # fmt: skip
+    p.add_argument("--task", choices=TASKS, default="roll", help="the dough task (default: roll)")
+    p.add_argument("--batch", type=int, default=4, help="episodes (environments) in the batch")
+    p.add_argument("--threads", type=int, help="Taichi CPU threads (default: all cores)")
     p = add_benchmark(bench, "sim-physics", "the fast SVD against Taichi's: scripted rollouts per task, particle "
                       "deviation and scores", _bench_sim_physics)  # fmt: skip
     p.add_argument("--tasks", nargs="+", choices=TASKS, help="default: all four")

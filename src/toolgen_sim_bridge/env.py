@@ -16,7 +16,7 @@ import torch
 from toolgen_common import HORIZON
 from toolgen_sim_bridge import runtime
 from toolgen_sim_bridge.config import SimConfig
-from toolgen_sim_bridge.motion import substep_poses
+from toolgen_sim_bridge.motion import final_pose, substep_poses
 from toolgen_sim_bridge.tools import Tool
 
 
@@ -225,8 +225,7 @@ class DoughSim:
         for sub in range(S):
             s.substep(self.frame, 1 - self.frame, sub)
             self.frame = 1 - self.frame
-        self._pose = np.concatenate([pos[:, -1].numpy(), quat[:, -1].numpy()], 1)
-        self._pose[:, 3:] /= np.linalg.norm(self._pose[:, 3:], axis=1, keepdims=True)
+        self._pose = final_pose(pos, quat)
         self._check(self.frame)
         self.step_index += 1
 

@@ -8,6 +8,7 @@ as in the release). Quaternions are (x, y, z, w).
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 
@@ -56,3 +57,18 @@ def substep_poses(
         quaternions.append(step_q)
         p, q = step_p[:, -1], step_q[:, -1]
     return torch.cat(positions, 1), torch.cat(quaternions, 1)
+
+
+def final_pose(positions: torch.Tensor, quaternions: torch.Tensor) -> np.ndarray:
+    """(B, 7) the last of `substep_poses`' poses, quaternion renormalised: where an env step leaves the tool."""
+    out = np.concatenate([positions[:, -1].numpy(), quaternions[:, -1].numpy()], 1)
+    out[:, 3:] /= np.linalg.norm(out[:, 3:], axis=1, keepdims=True)
+    return out
+
+
+def end_pose(pose: np.ndarray, actions: np.ndarray, substeps: int) -> np.ndarray:
+    """(B, 7) poses after one env step of (B, 6) actions from (B, 7) poses, as DoughSim.step moves its tools."""
+    positions, quaternions = substep_poses(
+        torch.from_numpy(pose[:, :3]), torch.from_numpy(pose[:, 3:]), torch.from_numpy(actions[:, None]), substeps
+    )
+    return final_pose(positions, quaternions)

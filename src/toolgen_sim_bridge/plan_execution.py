@@ -11,6 +11,7 @@ dough's centroid projected onto the table and the world's axes. Poses are (4, 4)
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,6 +20,7 @@ from scipy.spatial.transform import Rotation
 from toolgen_common.poses import PoseError, check_rigid_poses, pose_vectors
 from toolgen_sim_bridge.config import DEFAULT_STEPS_PER_WAYPOINT, SimConfig
 from toolgen_sim_bridge.env import DoughSim, Scene
+from toolgen_sim_bridge.motion import end_pose
 from toolgen_sim_bridge.tasks import TaskInstance
 from toolgen_sim_bridge.tools import Tool, to_tool_frame
 
@@ -87,9 +89,13 @@ class PlanExecution:
 def settle(sim: DoughSim, instance: TaskInstance, tool: Tool) -> None:
     """Reset the environment to the instance's dough with the tool parked at its initial pose and let the dough
     settle with the tool lifted out."""
-    sim.reset(
-        [Scene(instance.particles, instance.volume_m3, tool, instance.initial_tool_pose)], settle_steps=SETTLE_STEPS
-    )
+    settle_all(sim, [instance], [tool])
+
+
+def settle_all(sim: DoughSim, instances: Sequence[TaskInstance], tools: Sequence[Tool]) -> None:
+    """`settle` for every environment of a batched simulator, one instance and tool each."""
+    scenes = [Scene(i.particles, i.volume_m3, t, i.initial_tool_pose) for i, t in zip(instances, tools, strict=True)]
+    sim.reset(scenes, settle_steps=SETTLE_STEPS)
 
 
 def execute_plan(
@@ -102,27 +108,73 @@ def execute_plan(
 ) -> PlanExecution:
     """Settle the dough with the tool parked, teleport it to T_0 = plan[0], track plan[1..H] (dough frame).
     `settled`: `settle(sim, instance, tool)` has just run (the caller observed the scene to plan): not again."""
+    return execute_plans(sim, [instance], [tool], [plan_in_dough], steps_per_waypoint, settled)[0]
+
+
+def execute_plans(
+    sim: DoughSim,
+    instances: Sequence[TaskInstance],
+    tools: Sequence[Tool],
+    plans_in_dough: Sequence[np.ndarray],
+    steps_per_waypoint: int = DEFAULT_STEPS_PER_WAYPOINT,
+    settled: bool = False,
+) -> list[PlanExecution]:
+    """`execute_plan` for one episode per environment of `sim`, batched. The tool is kinematic, so each
+    environment's tracking actions are known before the dough moves: each environment runs its own actions back to
+    back, and one that needs fewer steps than the longest holds its tool still after its last waypoint, which
+    no frame it records sees. `settled`: `settle_all(sim, instances, tools)` has just run."""
+    if not len(instances) == len(tools) == len(plans_in_dough) == sim.B:
+        raise PlanError(f"{sim.B} environments need as many instances, tools and plans")
     if steps_per_waypoint < 1:
         raise PlanError(f"steps_per_waypoint must be >= 1, got {steps_per_waypoint}")
-    plan = check_plan(plan_in_dough)
+    plans = [check_plan(plan) for plan in plans_in_dough]
     if not settled:
-        settle(sim, instance, tool)
-    elif sim.step_index != 0 or sim.scenes[0].particles is not instance.particles:
-        raise PlanError("settled=True needs the simulator as settle() left it for this instance")
-    dough = sim.particles()[0]
-    dough_in_world = dough_frame(dough)
-    targets = np.stack([np.concatenate(pose_vectors(dough_in_world @ T)) for T in plan])
-    sim.teleport_tools(targets[0][None])
-    penetration = float(max(0.0, -tool.signed_distance(to_tool_frame(dough, targets[0])).min()))
-    frames, reached, steps = [dough], [sim.tool_poses()[0]], 0
-    for target in targets[1:]:
-        for action in tracking_actions(sim.tool_poses()[0], target, sim.config, steps_per_waypoint):
-            sim.step(action[None])
-            steps += 1
-        frames.append(sim.particles()[0])
-        reached.append(sim.tool_poses()[0])
-    reached = np.stack(reached)
-    position_error = np.linalg.norm(reached[:, :3] - targets[:, :3], axis=1)
-    rotation_error = (Rotation.from_quat(reached[:, 3:]) * Rotation.from_quat(targets[:, 3:]).inv()).magnitude()
-    return PlanExecution(np.stack(frames), reached, targets, position_error, rotation_error, steps, penetration,
-                         dough_in_world)  # fmt: skip
+        settle_all(sim, instances, tools)
+    elif sim.step_index != 0 or [id(sc.particles) for sc in sim.scenes] != [id(i.particles) for i in instances]:
+        raise PlanError("settled=True needs the simulator as settle_all() left it for these instances")
+    doughs = sim.particles()
+    frames_in_world = [dough_frame(dough) for dough in doughs]
+    targets = [
+        np.stack([np.concatenate(pose_vectors(frame @ T)) for T in plan])
+        for frame, plan in zip(frames_in_world, plans, strict=True)
+    ]
+    sim.teleport_tools(np.stack([t[0] for t in targets]))
+    schedules = [
+        _tracking_schedule(start, t[1:], sim.config, steps_per_waypoint)
+        for start, t in zip(sim.tool_poses(), targets, strict=True)
+    ]
+    longest = max(len(actions) for actions, _ in schedules)
+    actions = np.zeros((sim.B, longest, 6))
+    for b, (env_actions, _) in enumerate(schedules):
+        actions[b, : len(env_actions)] = env_actions
+    frames = [[dough] for dough in doughs]
+    reached = [[pose] for pose in sim.tool_poses()]
+    for step in range(longest):
+        sim.step(actions[:, step])
+        ends = [b for b, (_, waypoint_ends) in enumerate(schedules) if step + 1 in waypoint_ends]
+        if ends:
+            particles, poses = sim.particles(), sim.tool_poses()
+            for b in ends:
+                frames[b].append(particles[b])
+                reached[b].append(poses[b])
+    executions = []
+    for b in range(sim.B):
+        poses, target = np.stack(reached[b]), targets[b]
+        position_error = np.linalg.norm(poses[:, :3] - target[:, :3], axis=1)
+        rotation_error = (Rotation.from_quat(poses[:, 3:]) * Rotation.from_quat(target[:, 3:]).inv()).magnitude()
+        penetration = float(max(0.0, -tools[b].signed_distance(to_tool_frame(doughs[b], target[0])).min()))
+        executions.append(PlanExecution(np.stack(frames[b]), poses, target, position_error, rotation_error,
+                                        len(schedules[b][0]), penetration, frames_in_world[b]))  # fmt: skip
+    return executions
+
+
+def _tracking_schedule(start: np.ndarray, targets: np.ndarray, config: SimConfig, max_steps: int):
+    """The tracking actions (steps, 6) from pose `start` through `targets` (H, 7) and, per waypoint, the number of
+    steps after which it is reached: the tool's own motion, as DoughSim.step moves it."""
+    pose, actions, ends = start, [], []
+    for target in targets:
+        for action in tracking_actions(pose, target, config, max_steps):
+            pose = end_pose(pose[None], action[None], config.substeps_per_step)[0]
+            actions.append(action)
+        ends.append(len(actions))
+    return np.asarray(actions).reshape(-1, 6), ends

@@ -218,6 +218,32 @@ def test_a_plan_executed_on_the_settled_scene_does_not_settle_it_again(DoughSim)
         execute_plan(sim, instance, tool, plan, settled=True)  # the last execution's steps are in it
 
 
+def test_plans_executed_batched_equal_each_executed_alone(DoughSim):
+    """execute_plans runs one episode per environment: the same frames and poses as one execute_plan each, with
+    different tools and plans that need different numbers of tracking steps."""
+    from toolgen_sim_bridge.plan_execution import dough_frame, execute_plan, execute_plans
+
+    instances = [sample_task("roll", seed, CONFIG.n_particles, random_initial_pose=True) for seed in (0, 1)]
+    tools = [load_library_tool("pin_plain"), load_library_tool("pin_slim")]
+    plans = []
+    for instance, presses in zip(instances, ([0.004, 0.008, 0.012], [0.012, 0.024, 0.036]), strict=True):
+        reset = np.block([[Rotation.from_quat(instance.reset_pose[3:]).as_matrix(), instance.reset_pose[:3, None]],
+                          [np.zeros((1, 3)), 1.0]])  # fmt: skip
+        plan = np.repeat((np.linalg.inv(dough_frame(instance.particles)) @ reset)[None], 4, axis=0)
+        plan[1:, 2, 3] -= presses
+        plan[1:, 0, 3] += [0.0, 0.01, 0.02]
+        plans.append(plan)
+    together = execute_plans(DoughSim(CONFIG, 2), instances, tools, plans)
+    alone = [execute_plan(DoughSim(CONFIG, 1), *episode) for episode in zip(instances, tools, plans, strict=True)]
+    assert together[0].steps < together[1].steps  # the second plan's deeper presses take more steps
+    for batched, single in zip(together, alone, strict=True):
+        assert batched.steps == single.steps and len(batched.frames) == 4
+        assert np.abs(batched.frames - single.frames).max() < 1e-5
+        assert np.abs(batched.frames[-1] - batched.frames[0]).max() > 1e-3  # the presses moved the dough
+        np.testing.assert_allclose(batched.tool_poses, single.tool_poses, atol=1e-6)  # the dough frame: to 1e-5 m
+        np.testing.assert_allclose(batched.position_error_m, single.position_error_m, atol=1e-6)
+
+
 def test_the_forward_substep_on_the_particles_cells_equals_the_whole_grid_substep(DoughSim):
     # The forward substep clears and updates only the grid cells the particles reach: bit for bit the same as
     # clearing and updating the whole grid, with the pin in contact and after another episode moved the dough.
