@@ -52,8 +52,8 @@ eval-paper: setup
 		--novel-tools-per-task 3 --workers 2 --out docs/results/paper
 
 # The TrajOpt oracle on its own budget (docs/results/oracle): an iteration runs the differentiable simulator at the
-# task's particle count (125 s for Roll's 12800 on one thread here), so 5 iterations on 3 held-out goals per task
-# with the training tools: 12 episodes, about 4 h of one core.
+# task's particle count (about 70 s for Roll's 12800 on a quiet thread here, 168 s for the Large scoop's 30976 on
+# shared cores), so 5 iterations on 3 held-out goals per task with the training tools: 12 episodes, 12-20 min each.
 eval-oracle: setup
 	$(VENV)/bin/toolgen eval --methods trajopt --settings train --goals-per-tool 3 --trajopt-iterations 5 \
 		--workers 2 --out docs/results/oracle
