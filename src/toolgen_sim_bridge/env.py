@@ -79,7 +79,7 @@ def check_actions(actions: np.ndarray, config: SimConfig) -> None:
 class DoughSim:
     """Batched MPM environments. Forward-only by default; `requires_grad=True` keeps one env step's substep
     states and the state at every step's start, for `differentiable_rollout` (memory per environment about
-    particles x (substeps + horizon) x 96 bytes, gradients included)."""
+    particles x (2 x substeps + horizon) x 96 bytes: one step's frames with their gradients, the checkpoints)."""
 
     def __init__(self, config: SimConfig, batch_size: int = 1, requires_grad: bool = False, horizon: int = HORIZON):
         if runtime.initialised_arch() is None:
