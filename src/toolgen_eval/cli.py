@@ -39,7 +39,7 @@ def _cmd_eval(args) -> int:
                         mesh_friction=args.friction, novel_tools_per_task=args.novel_tools_per_task)  # fmt: skip
     summary = evaluate(methods, settings, args.tasks, args.out, config, args.workers, args.weights,
                        args.baseline_weights, gifs=not args.no_gifs, tool_meshes=args.tool_mesh or (),
-                       report_only=args.report_only)  # fmt: skip
+                       report_only=args.report_only, ray_address=args.ray_address)  # fmt: skip
     print(json.dumps(summary["summary"], indent=1))
     return EXIT_OK
 
@@ -74,5 +74,8 @@ def register(commands, bench) -> None:
     p.add_argument("--report-only", action="store_true", help="run no episode: write summary.json and the report "
                    "of the episodes recorded so far (a run in progress or stopped)")  # fmt: skip
     p.add_argument("--workers", type=int, default=1, help="episode processes (each uses 2 / workers threads)")
+    p.add_argument("--ray-address", metavar="local|HOST:PORT",
+                   help="run the episodes as Ray tasks: local (a private Ray on 127.0.0.1, --workers CPUs) or a "
+                   "cluster's address (--out and the weights on a shared filesystem)")  # fmt: skip
     p.add_argument("--out", required=True, help="results folder: episodes.jsonl, summary.json")
     p.set_defaults(func=_cmd_eval)

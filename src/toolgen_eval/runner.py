@@ -154,11 +154,35 @@ def gif_sample(specs: list[EpisodeSpec]) -> set[tuple]:
     return set(first.values())
 
 
+def _ray_rows(todo, with_gif, address: str, workers: int, config, weights, threads, baseline_weights, out: Path):
+    """The episodes as Ray tasks of one CPU each, their rows as they finish. On a cluster (`address`
+    HOST:PORT) every node writes under `out` and reads the weights: both must be on a shared filesystem."""
+    import os
+
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    import ray
+
+    if address == "local":
+        ray.init(num_cpus=max(1, workers), include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=False)
+    else:
+        ray.init(address=address, log_to_driver=False)
+    try:
+        remote = ray.remote(num_cpus=1)(_worker_run)
+        pending = [remote.remote(s, config, weights, threads, baseline_weights, out.resolve(), g)
+                   for s, g in zip(todo, with_gif, strict=True)]  # fmt: skip
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(ready[0])
+    finally:
+        ray.shutdown()
+
+
 def evaluate(methods, settings, tasks, out_dir, config: EvalConfig | None = None, workers: int = 1,
              weights: str | None = None, baseline_weights: str | None = None, gifs: bool = True,
-             tool_meshes=(), report_only: bool = False) -> dict:  # fmt: skip
+             tool_meshes=(), report_only: bool = False, ray_address: str | None = None) -> dict:  # fmt: skip
     """Run the episodes not yet in OUT/episodes.jsonl, then write the summary and the report of the recorded
-    ones. `report_only`: run nothing (the report of a run in progress or stopped)."""
+    ones. `report_only`: run nothing (the report of a run in progress or stopped). `ray_address`: run the
+    episodes as Ray tasks instead of `workers` local processes ("local": a private Ray on 127.0.0.1)."""
     from toolgen_planner.config import default_weights
 
     config = config or EvalConfig()
@@ -181,7 +205,9 @@ def evaluate(methods, settings, tasks, out_dir, config: EvalConfig | None = None
     bar = Progress(len(todo), "eval")
     threads = max(1, 2 // workers)
     with log.open("a") as sink:
-        if workers <= 1:
+        if ray_address:
+            results = _ray_rows(todo, with_gif, ray_address, workers, config, weights, threads, baseline_weights, out)
+        elif workers <= 1:
             results = (_worker_run(s, config, weights, threads, baseline_weights, out, g)
                        for s, g in zip(todo, with_gif, strict=True))  # fmt: skip
         else:

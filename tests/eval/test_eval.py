@@ -201,3 +201,58 @@ def test_report_only_summarises_a_stopped_run_without_running_episodes(tmp_path)
     assert summary["summary"]["toolgen/novel/roll"] == {"mean": 0.7, "std": 0.1, "episodes": 2}
     assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == 2  # nothing ran
     assert "0.70 ± 0.10 (2)" in (tmp_path / "table.md").read_text()
+
+
+def test_ray_address_runs_each_episode_as_a_ray_task(tmp_path, monkeypatch):
+    # Starting a real Ray probes addresses off this machine (the `ray` marker), so a stand-in records what the
+    # harness asks of Ray; the episodes themselves are the harness's own stand-in too (no simulation here).
+    import types
+
+    from toolgen_eval import runner
+    from toolgen_eval.config import EvalConfig
+
+    calls = {"init": [], "tasks": [], "shutdown": 0}
+
+    def remote(**options):
+        assert options == {"num_cpus": 1}
+
+        def wrap(function):
+            def submit(*args):
+                calls["tasks"].append(args[0].key)
+                return function(*args)
+
+            return types.SimpleNamespace(remote=submit)
+
+        return wrap
+
+    fake_ray = types.SimpleNamespace(
+        init=lambda **kw: calls["init"].append(kw), remote=remote, get=lambda row: row,
+        wait=lambda pending, num_returns: (pending[:num_returns], pending[num_returns:]),
+        shutdown=lambda: calls.__setitem__("shutdown", calls["shutdown"] + 1),
+    )  # fmt: skip
+    monkeypatch.setitem(sys.modules, "ray", fake_ray)
+
+    def episode(spec, config, weights, threads, baseline_weights, keep, gif):
+        assert keep == tmp_path.resolve() and threads == 1
+        return {"method": spec.method, "setting": spec.setting, "task": spec.task, "tool": spec.tool,
+                "goal_seed": spec.goal_seed, "normalized_chamfer_decrease": 0.5, "plan_s": 0.0}  # fmt: skip
+
+    monkeypatch.setattr(runner, "_worker_run", episode)
+    monkeypatch.setattr(runner, "_keep_worst_clouds", lambda *args: None)
+    config = EvalConfig(goals_per_tool=2)
+    summary = runner.evaluate(["scripted"], ["train"], ["roll", "cut"], tmp_path, config, workers=2, gifs=False,
+                              ray_address="local")  # fmt: skip
+    assert calls["init"][0]["num_cpus"] == 2 and calls["init"][0]["_node_ip_address"] == "127.0.0.1"
+    assert len(calls["tasks"]) == 4 and calls["shutdown"] == 1
+    assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == 4
+    assert summary["summary"]["scripted/train/mean"]["episodes"] == 4
+
+
+@pytest.mark.ray
+def test_a_scripted_episode_runs_on_a_local_ray(tmp_path):
+    from toolgen_eval.config import EvalConfig
+    from toolgen_eval.runner import evaluate
+
+    evaluate(["scripted"], ["train"], ["roll"], tmp_path, EvalConfig(goals_per_tool=1), gifs=False, ray_address="local")
+    (row,) = [json.loads(line) for line in (tmp_path / "episodes.jsonl").read_text().splitlines()]
+    assert row["method"] == "scripted" and row["normalized_chamfer_decrease"] > 0.5
