@@ -101,3 +101,13 @@ def test_bench_sim_json():
                 "compile_cold_s", "compile_warm_s", "peak_rss_mb"):  # fmt: skip
         assert report[key] > 0, key
     assert report["compile_warm_s"] < report["compile_cold_s"]
+
+
+@pytest.mark.slow
+def test_bench_episodes_json():
+    result = toolgen("bench", "episodes", "--batch", "2", "--json")
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert report["batch"] == 2 and len(report["tools"]) == 2 and len(report["sim_steps"]) == 2
+    assert report["sequential_episodes_per_h"] > 0 and report["batched_episodes_per_h"] > 0
+    assert report["max_frame_deviation_mm"] < 0.01  # batched and one by one: the same episodes
