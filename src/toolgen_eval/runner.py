@@ -157,15 +157,9 @@ def gif_sample(specs: list[EpisodeSpec]) -> set[tuple]:
 def _ray_rows(todo, with_gif, address: str, workers: int, config, weights, threads, baseline_weights, out: Path):
     """The episodes as Ray tasks of one CPU each, their rows as they finish. On a cluster (`address`
     HOST:PORT) every node writes under `out` and reads the weights: both must be on a shared filesystem."""
-    import os
+    from toolgen_common.ray_support import start_ray
 
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    import ray
-
-    if address == "local":
-        ray.init(num_cpus=max(1, workers), include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=False)
-    else:
-        ray.init(address=address, log_to_driver=False)
+    ray = start_ray(address, max(1, workers))
     try:
         remote = ray.remote(num_cpus=1)(_worker_run)
         pending = [remote.remote(s, config, weights, threads, baseline_weights, out.resolve(), g)

@@ -178,13 +178,9 @@ def _run_with_processes(todo: list[DemoJob], out: Path, workers: int, bar: Progr
 
 def _run_with_ray(todo: list[DemoJob], out: Path, workers: int, address: str, bar: Progress) -> None:
     """The same jobs as Ray tasks. `address` "local" starts a private local Ray on 127.0.0.1 for this run."""
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    import ray
+    from toolgen_common.ray_support import start_ray
 
-    if address == "local":
-        ray.init(num_cpus=workers, include_dashboard=False, _node_ip_address="127.0.0.1", log_to_driver=False)
-    else:
-        ray.init(address=address, log_to_driver=False)
+    ray = start_ray(address, workers)
     try:
         remote = ray.remote(num_cpus=1)(_run_job)
         threads = _threads_per_worker(workers) if address == "local" else None
