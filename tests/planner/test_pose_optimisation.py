@@ -7,6 +7,7 @@ from toolgen_common.points import CloudLayoutError, EmptyCloudError, NonFiniteCl
 from toolgen_planner.alignment_problems import make_problem
 from toolgen_planner.config import PoseOptConfig
 from toolgen_planner.pose_optimisation import (
+    ToolCloud,
     TrajectoryShapeError,
     align_tool,
     compose_deltas,
@@ -32,6 +33,21 @@ def seen_by_three_cameras(cloud: np.ndarray) -> np.ndarray:
         _, visible = pcd.hidden_point_removal(cloud.mean(0) + 0.5 * direction, radius=50.0)
         seen.update(visible)
     return cloud[sorted(seen)]
+
+
+def test_tool_cloud_distances_and_gradients_equal_brute_force():
+    g = torch.Generator().manual_seed(3)
+    tool = ToolCloud(torch.randn(700, 3, generator=g) * torch.tensor([0.15, 0.02, 0.01]))
+    source = torch.randn(5, 300, 3, generator=g) * 0.1
+    R = geo.quat_to_matrix(torch.randn(5, 4, generator=g))
+    t = (torch.randn(5, 3, generator=g) * 0.05).requires_grad_(True)
+    cost = tool.one_way_cd(source, R, t)
+    moved = tool.points @ R.transpose(1, 2) + t[:, None]  # the tool at each pose, world frame
+    truth = torch.cdist(source, moved).min(-1).values.mean(-1)
+    torch.testing.assert_close(cost, truth, rtol=1e-5, atol=1e-7)
+    (grad,) = torch.autograd.grad(cost.sum(), t)
+    (grad_truth,) = torch.autograd.grad(truth.sum(), t)
+    torch.testing.assert_close(grad, grad_truth, rtol=1e-4, atol=1e-6)
 
 
 @pytest.mark.parametrize("shape,seed", [("spatula", 0), ("spatula", 5), ("knife", 1), ("knife", 6)])
