@@ -1,6 +1,7 @@
 """Demonstration generation: per demo an initial configuration, the scripted skill (optionally refined toward the
 task's sampled goal by the TrajOpt oracle) and its simulated rollout, written in the schema of
-`toolgen_common.dataset`. Resumable (a demo whose file loads is skipped); plain worker processes or Ray."""
+`toolgen_common.dataset`. Resumable (a demo whose file loads and carries the current skills version is skipped);
+plain worker processes or Ray."""
 
 from __future__ import annotations
 
@@ -22,6 +23,7 @@ from toolgen_common.dataset import (
     demo_path,
     load_demo,
     save_demo,
+    skills_version,
     write_manifest,
 )
 from toolgen_common.progress import Progress
@@ -43,8 +45,10 @@ def versions() -> str:
 
     import taichi
 
+    from toolgen_sim_bridge.tasks import SKILLS_VERSION
+
     return json.dumps({"toolgen": version("toolgen-ros2"), "taichi": ".".join(map(str, taichi.__version__)),
-                       "numpy": np.__version__, "schema": SCHEMA_VERSION})  # fmt: skip
+                       "numpy": np.__version__, "schema": SCHEMA_VERSION, "skills": SKILLS_VERSION})  # fmt: skip
 
 
 def min_tool_distance(tool, poses: np.ndarray, frames: np.ndarray) -> float:
@@ -131,15 +135,21 @@ def generate(
     n_particles: int = 0,
     progress: Callable[[int, str], Progress] = Progress,
 ) -> dict:
-    """Generate (or finish generating) a dataset; demos whose file exists and loads are skipped."""
+    """Generate (or finish generating) a dataset; demos whose file exists, loads and was made with the current
+    scripted skills (tasks.SKILLS_VERSION) are skipped, others are made (again)."""
+    from toolgen_sim_bridge.tasks import SKILLS_VERSION
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     jobs = plan_jobs(per_task, tuple(tasks), profile, base_seed, refine_iters, n_particles)
-    todo = []
+    todo, stale = [], 0
     for job in jobs:
         try:
-            load_demo(demo_path(out, job.task, job.index))
+            current = skills_version(load_demo(demo_path(out, job.task, job.index))) == SKILLS_VERSION
+            stale += not current
         except DatasetError:
+            current = False
+        if not current:
             todo.append(job)
     started = time.perf_counter()
     bar = progress(len(todo), "demos")
@@ -155,7 +165,8 @@ def generate(
     elapsed = time.perf_counter() - started
     write_manifest(out, [(j.task, j.index, j.seed) for j in jobs], profile=profile, base_seed=base_seed,
                    refine_iters=refine_iters, n_particles=n_particles or "per task")  # fmt: skip
-    return {"generated": len(todo), "skipped": len(jobs) - len(todo), "total": len(jobs), "wall_s": elapsed,
+    return {"generated": len(todo), "of_older_skills": stale, "skipped": len(jobs) - len(todo), "total": len(jobs),
+            "wall_s": elapsed,
             "demos_per_hour": len(todo) / elapsed * 3600 if todo and elapsed > 0 else None}  # fmt: skip
 
 

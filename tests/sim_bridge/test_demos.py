@@ -20,8 +20,10 @@ from toolgen_common.dataset import (
     load_dataset,
     load_demo,
     save_demo,
+    skills_version,
     split_of,
 )
+from toolgen_sim_bridge.tasks import SKILLS_VERSION
 
 SMALL = ("--particles", "2048")
 
@@ -112,16 +114,33 @@ def test_tiny_generation_end_to_end(dataset):
             assert np.array_equal(demo.goal, demo.dough_steps[-1])
 
 
-def test_resume_skips_finished_demos(dataset, tmp_path):
+def test_resume_skips_finished_demos_and_remakes_those_of_older_skills(dataset, tmp_path):
     out = tmp_path / "ds"
     shutil.copytree(dataset[0], out)
     demo_path(out, "cut", 1).unlink()
+    old = load_demo(demo_path(out, "roll", 0))
+    save_demo(demo_path(out, "roll", 0), replace(old, versions="{}"))  # made before demos recorded a skills version
+    assert skills_version(load_demo(demo_path(out, "roll", 0))) == 1
+    with pytest.raises(DatasetError, match="different scripted-skill versions"):
+        load_dataset(out, "train", "roll")
     result = toolgen("demos", "generate", "--per-task", "2", "--out", str(out), *SMALL)
     assert result.returncode == 0, result.stderr[-3000:]
     report = json.loads(result.stdout)
-    assert (report["generated"], report["skipped"]) == (1, 7)
-    assert np.array_equal(load_demo(demo_path(out, "cut", 1)).dough_steps,
-                          load_demo(demo_path(dataset[0], "cut", 1)).dough_steps)  # fmt: skip
+    assert (report["generated"], report["of_older_skills"], report["skipped"]) == (2, 1, 6)
+    for task, index in (("cut", 1), ("roll", 0)):
+        remade, original = load_demo(demo_path(out, task, index)), load_demo(demo_path(dataset[0], task, index))
+        assert np.array_equal(remade.dough_steps, original.dough_steps)
+        assert skills_version(remade) == SKILLS_VERSION
+    assert len(load_dataset(out)) == 8
+
+
+def test_roll_demos_roll_two_passes(dataset):
+    """Every roll demo strokes forward and back once (skills version 2), whatever its seed."""
+    for index in (0, 1):
+        xy = load_demo(demo_path(dataset[0], "roll", index)).actions[:, :2]
+        moves = xy[np.linalg.norm(xy, axis=1) > 1e-6]
+        along = np.sign(moves @ moves[0])  # +1 forward, -1 back
+        assert 1 + np.count_nonzero(along[1:] != along[:-1]) == 2  # seed 0 rolled 3 passes under version 1
 
 
 def same_demos_as(dataset, out, task):
