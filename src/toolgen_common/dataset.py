@@ -20,7 +20,8 @@ Demo fields (schema 2; world frame, metres, quaternions x y z w; poses and actio
   tool_poses (H+1, 7)     the absolute tool poses X_0..X_H (X_0 = T_0)
   normalized_chamfer_decrease ()  of the demo toward its goal (1 for "scripted" goals, by construction)
   min_tool_distance_m ()  closest approach of the tool surface to the dough over the demo (contact check)
-  versions () str         JSON: toolgen, taichi, numpy, schema, skills (the scripted skills' version; 1 if absent)
+  versions () str         JSON: toolgen, taichi, numpy, schema, skill (the version of the task's scripted skill; 1
+                          if absent)
 Version 1 (hindsight goals, the tool parked in its reset orientation) is refused: regenerate with `make demos`.
 """
 
@@ -154,25 +155,26 @@ def load_manifest(root: str | Path) -> dict:
     return manifest
 
 
-def skills_version(demo: Demo) -> int:
-    """The version of the scripted skills a demo was made with (1 before demos recorded it)."""
-    return int(json.loads(demo.versions).get("skills", 1))
+def skill_version(demo: Demo) -> int:
+    """The version of its task's scripted skill a demo was made with (1 before demos recorded it)."""
+    return int(json.loads(demo.versions).get("skill", 1))
 
 
 def load_dataset(root: str | Path, split: str | None = None, task: str | None = None) -> list[Demo]:
-    """Every demo of the manifest (optionally one split / task), validated; all must come from one version of the
-    scripted skills (a regeneration that was stopped half-way leaves a mix)."""
+    """Every demo of the manifest (optionally one split / task), validated; the demos of a task must all come from
+    one version of its scripted skill (a regeneration stopped half-way leaves a mix)."""
     manifest = load_manifest(root)
     entries = [
         e for e in manifest["demos"] if (split is None or e["split"] == split) and (task is None or e["task"] == task)
     ]
     demos = [load_demo(Path(root) / e["file"]) for e in entries]
-    counts: dict[int, int] = {}
-    for demo in demos:
-        counts[skills_version(demo)] = counts.get(skills_version(demo), 0) + 1
-    if len(counts) > 1:
-        raise DatasetError(f"{root}: demos of different scripted-skill versions (version: demos) {counts}; "
-                           "rerun `toolgen demos generate` on it, which remakes the older ones")  # fmt: skip
+    for name in sorted({d.task for d in demos}):
+        counts: dict[int, int] = {}
+        for demo in (d for d in demos if d.task == name):
+            counts[skill_version(demo)] = counts.get(skill_version(demo), 0) + 1
+        if len(counts) > 1:
+            raise DatasetError(f"{root}: {name} demos of different skill versions (version: demos) {counts}; "
+                               "rerun `toolgen demos generate` on it, which remakes the older ones")  # fmt: skip
     return demos
 
 

@@ -1,6 +1,6 @@
 """Demonstration generation: per demo an initial configuration, the scripted skill (optionally refined toward the
 task's sampled goal by the TrajOpt oracle) and its simulated rollout, written in the schema of
-`toolgen_common.dataset`. Resumable (a demo whose file loads and carries the current skills version is skipped);
+`toolgen_common.dataset`. Resumable (a demo whose file loads and carries its task's skill version is skipped);
 plain worker processes or Ray."""
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from toolgen_common.dataset import (
     demo_path,
     load_demo,
     save_demo,
-    skills_version,
+    skill_version,
     write_manifest,
 )
 from toolgen_common.progress import Progress
@@ -40,15 +40,15 @@ class DemoJob:
     n_particles: int = 0  # 0: the task's count (tasks.particles_for)
 
 
-def versions() -> str:
+def versions(task: str) -> str:
     from importlib.metadata import version
 
     import taichi
 
-    from toolgen_sim_bridge.tasks import SKILLS_VERSION
+    from toolgen_sim_bridge.tasks import SKILL_VERSIONS
 
     return json.dumps({"toolgen": version("toolgen-ros2"), "taichi": ".".join(map(str, taichi.__version__)),
-                       "numpy": np.__version__, "schema": SCHEMA_VERSION, "skills": SKILLS_VERSION})  # fmt: skip
+                       "numpy": np.__version__, "schema": SCHEMA_VERSION, "skill": SKILL_VERSIONS[task]})  # fmt: skip
 
 
 def min_tool_distance(tool, poses: np.ndarray, frames: np.ndarray) -> float:
@@ -105,7 +105,7 @@ def make_demo(job: DemoJob, threads: int | None = None) -> Demo:
     return Demo(
         task=job.task, tool=tool.name, index=job.index, seed=job.seed, n_particles=config.n_particles,
         goal_source=goal_source, profile=job.profile,
-        versions=versions(), dough_initial=steps[0], goal=goal_all[tracked], dough_steps=steps,
+        versions=versions(job.task), dough_initial=steps[0], goal=goal_all[tracked], dough_steps=steps,
         tool_points=tool.points, tool_initial_pose=instance.initial_tool_pose, reset_pose=instance.reset_pose,
         actions=actions, tool_poses=poses, normalized_chamfer_decrease=ncd,
         min_tool_distance_m=min_tool_distance(tool, poses, steps),
@@ -135,9 +135,9 @@ def generate(
     n_particles: int = 0,
     progress: Callable[[int, str], Progress] = Progress,
 ) -> dict:
-    """Generate (or finish generating) a dataset; demos whose file exists, loads and was made with the current
-    scripted skills (tasks.SKILLS_VERSION) are skipped, others are made (again)."""
-    from toolgen_sim_bridge.tasks import SKILLS_VERSION
+    """Generate (or finish generating) a dataset; demos whose file exists, loads and was made with the task's
+    current scripted skill (tasks.SKILL_VERSIONS) are skipped, others are made (again)."""
+    from toolgen_sim_bridge.tasks import SKILL_VERSIONS
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -145,7 +145,7 @@ def generate(
     todo, stale = [], 0
     for job in jobs:
         try:
-            current = skills_version(load_demo(demo_path(out, job.task, job.index))) == SKILLS_VERSION
+            current = skill_version(load_demo(demo_path(out, job.task, job.index))) == SKILL_VERSIONS[job.task]
             stale += not current
         except DatasetError:
             current = False
@@ -165,7 +165,7 @@ def generate(
     elapsed = time.perf_counter() - started
     write_manifest(out, [(j.task, j.index, j.seed) for j in jobs], profile=profile, base_seed=base_seed,
                    refine_iters=refine_iters, n_particles=n_particles or "per task")  # fmt: skip
-    return {"generated": len(todo), "of_older_skills": stale, "skipped": len(jobs) - len(todo), "total": len(jobs),
+    return {"generated": len(todo), "of_older_skill": stale, "skipped": len(jobs) - len(todo), "total": len(jobs),
             "wall_s": elapsed,
             "demos_per_hour": len(todo) / elapsed * 3600 if todo and elapsed > 0 else None}  # fmt: skip
 

@@ -27,11 +27,11 @@ PARKING_HEIGHT_M = 0.2  # the tool's initial pose is this high above the dough c
 # within this distance of the dough centre in x and y, in a uniformly random orientation.
 PARKING_CLEARANCE_M = (0.12, 0.15)
 PARKING_SPREAD_M = 0.05
-# The scripted skills' version, recorded in every demonstration (demo_generation.versions); a dataset is
-# regenerated where its demos carry another. 2: Roll always rolls two passes. Version 1 drew 2 or 3 at random,
-# a choice the goal does not show, so a model imitating the demos learnt their blurred mean (a weak third pass,
-# short strokes); the scripted skill scores the same with 2 and 3 passes.
-SKILLS_VERSION = 2
+# The version of each task's scripted skill, recorded in every demonstration (demo_generation.versions); demos
+# that carry another are made again. Roll 2: always two passes. Version 1 drew 2 or 3 at random, a choice the
+# goal does not show, so a model imitating the demos learnt their blurred mean (a short return stroke, a weak
+# third pass); the scripted skill scores the same with 2 and 3 passes.
+SKILL_VERSIONS = {"roll": 2, "cut": 1, "small_scoop": 1, "large_scoop": 1}
 ROLL_PASSES = 2
 
 
@@ -141,7 +141,7 @@ def _roll(rng, n):
         "stroke_m": length * 0.45,
         "passes": ROLL_PASSES,
     }
-    rng.integers(2, 4)  # skills version 1's random pass count: still drawn, so every later draw stays the same
+    rng.integers(2, 4)  # skill version 1's random pass count: still drawn, so every later draw stays the same
     return dict(
         particles=uniform_box(rng, size, centre, n),
         volume_m3=float(np.prod(size)),

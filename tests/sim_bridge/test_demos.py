@@ -20,10 +20,10 @@ from toolgen_common.dataset import (
     load_dataset,
     load_demo,
     save_demo,
-    skills_version,
+    skill_version,
     split_of,
 )
-from toolgen_sim_bridge.tasks import SKILLS_VERSION
+from toolgen_sim_bridge.tasks import SKILL_VERSIONS
 
 SMALL = ("--particles", "2048")
 
@@ -114,28 +114,28 @@ def test_tiny_generation_end_to_end(dataset):
             assert np.array_equal(demo.goal, demo.dough_steps[-1])
 
 
-def test_resume_skips_finished_demos_and_remakes_those_of_older_skills(dataset, tmp_path):
+def test_resume_skips_finished_demos_and_remakes_those_of_an_older_skill(dataset, tmp_path):
     out = tmp_path / "ds"
     shutil.copytree(dataset[0], out)
     demo_path(out, "cut", 1).unlink()
     old = load_demo(demo_path(out, "roll", 0))
-    save_demo(demo_path(out, "roll", 0), replace(old, versions="{}"))  # made before demos recorded a skills version
-    assert skills_version(load_demo(demo_path(out, "roll", 0))) == 1
-    with pytest.raises(DatasetError, match="different scripted-skill versions"):
+    save_demo(demo_path(out, "roll", 0), replace(old, versions="{}"))  # made before demos recorded a skill version
+    assert skill_version(load_demo(demo_path(out, "roll", 0))) == 1
+    with pytest.raises(DatasetError, match="roll demos of different skill versions"):
         load_dataset(out, "train", "roll")
     result = toolgen("demos", "generate", "--per-task", "2", "--out", str(out), *SMALL)
     assert result.returncode == 0, result.stderr[-3000:]
     report = json.loads(result.stdout)
-    assert (report["generated"], report["of_older_skills"], report["skipped"]) == (2, 1, 6)
+    assert (report["generated"], report["of_older_skill"], report["skipped"]) == (2, 1, 6)
     for task, index in (("cut", 1), ("roll", 0)):
         remade, original = load_demo(demo_path(out, task, index)), load_demo(demo_path(dataset[0], task, index))
         assert np.array_equal(remade.dough_steps, original.dough_steps)
-        assert skills_version(remade) == SKILLS_VERSION
+        assert skill_version(remade) == SKILL_VERSIONS[task]
     assert len(load_dataset(out)) == 8
 
 
 def test_roll_demos_roll_two_passes(dataset):
-    """Every roll demo strokes forward and back once (skills version 2), whatever its seed."""
+    """Every roll demo strokes forward and back once (skill version 2), whatever its seed."""
     for index in (0, 1):
         xy = load_demo(demo_path(dataset[0], "roll", index)).actions[:, :2]
         moves = xy[np.linalg.norm(xy, axis=1) > 1e-6]
