@@ -27,12 +27,6 @@ PARKING_HEIGHT_M = 0.2  # the tool's initial pose is this high above the dough c
 # within this distance of the dough centre in x and y, in a uniformly random orientation.
 PARKING_CLEARANCE_M = (0.12, 0.15)
 PARKING_SPREAD_M = 0.05
-# The version of each task's scripted skill, recorded in every demonstration (demo_generation.versions); demos
-# that carry another are made again. Roll 2: always two passes. Version 1 drew 2 or 3 at random, a choice the
-# goal does not show, so a model imitating the demos learnt their blurred mean (a short return stroke, a weak
-# third pass); the scripted skill scores the same with 2 and 3 passes.
-SKILL_VERSIONS = {"roll": 2, "cut": 1, "small_scoop": 1, "large_scoop": 1}
-ROLL_PASSES = 2
 
 
 # Dough boxes per task: (x, y, height) ranges [m] of the samplers below.
@@ -43,6 +37,22 @@ DOUGH_SIZES_M = {
     "large_scoop": ((0.11, 0.13), (0.11, 0.13), (0.085, 0.095)),
 }
 MIN_PARTICLES_PER_CELL = 2.4  # every sampled dough of a task gets at least this many particles per grid cell
+
+# The version of each task's scripted skill, recorded in every demonstration (demo_generation.versions); demos
+# that carry another are made again. Roll 3: two passes, and the press and each stroke take a fixed number of
+# steps (the speed varies instead), so a demo's timing is the same for every goal. Version 1 drew 2 or 3 passes
+# at random (the goal does not show which) and timed each phase by its length; a model imitating those demos
+# learnt their blurred mean (short strokes, a weak third pass). The scripted skill scores about the same.
+SKILL_VERSIONS = {"roll": 3, "cut": 1, "small_scoop": 1, "large_scoop": 1}
+ROLL_PASSES = 2
+ROLL_SHEET_THICKNESS_M = (0.018, 0.025)
+ROLL_CLEARANCE_M = (0.003, 0.015)  # above the dough at the reset pose
+ROLL_STROKE_SHARE = 0.45  # of the goal sheet's length
+# The longest press and stroke the sampler can draw; the schedule gives them as many steps as they need at the
+# per-step limit (the sheet is at least as wide as the dough, so its length is at most x * height / thickness).
+_ROLL_X, _ROLL_Y, _ROLL_HEIGHT = DOUGH_SIZES_M["roll"]
+ROLL_MAX_PRESS_M = _ROLL_HEIGHT[1] + ROLL_CLEARANCE_M[1] - ROLL_SHEET_THICKNESS_M[0]
+ROLL_MAX_STROKE_M = ROLL_STROKE_SHARE * _ROLL_X[1] * _ROLL_HEIGHT[1] / ROLL_SHEET_THICKNESS_M[0]
 
 
 def particles_for(task: str, config: SimConfig) -> int:
@@ -122,7 +132,7 @@ def _roll(rng, n):
     size = dough_size(rng, "roll")
     centre = np.array([rng.uniform(-0.01, 0.01), rng.uniform(-0.01, 0.01), size[2] / 2])
     angle = rng.uniform(-np.pi / 4, np.pi / 4)  # stroke direction about z
-    thickness = rng.uniform(0.018, 0.025)
+    thickness = rng.uniform(*ROLL_SHEET_THICKNESS_M)
     direction = np.array([np.cos(angle), np.sin(angle), 0.0])
     # Goal: a sheet of the same volume, a little wider than the dough across the stroke, longer along it.
     width = size[1] * rng.uniform(1.0, 1.15)
@@ -133,12 +143,12 @@ def _roll(rng, n):
     goal = Rotation.from_euler("z", angle).apply(local) + [sheet_centre[0], sheet_centre[1], thickness / 2]
     radius = TOOLS_BY_NAME["pin_plain"].params["radius"]
     start = centre - direction * 0.03 * sign
-    approach = rng.uniform(0.003, 0.015)  # clearance above the dough at the reset pose
+    approach = rng.uniform(*ROLL_CLEARANCE_M)
     reset = pose([start[0], start[1], size[2] + radius + approach], Rotation.from_euler("z", angle + np.pi / 2))
     skill = {
         "direction": (direction * sign).tolist(),
         "press_height_m": thickness + radius,
-        "stroke_m": length * 0.45,
+        "stroke_m": length * ROLL_STROKE_SHARE,
         "passes": ROLL_PASSES,
     }
     rng.integers(2, 4)  # skill version 1's random pass count: still drawn, so every later draw stays the same
@@ -244,10 +254,10 @@ def scripted_actions(instance: TaskInstance, horizon: int = HORIZON, max_transla
     if task == "roll":
         direction = np.asarray(skill["direction"])
         down = skill["press_height_m"] - z0
-        actions += _segment([0, 0, down, 0, 0, 0], _steps_for(down, step * 0.5))
+        actions += _segment([0, 0, down, 0, 0, 0], _steps_for(ROLL_MAX_PRESS_M, step * 0.5))
         stroke = skill["stroke_m"]
-        n = _steps_for(stroke, step)
-        # Long strokes of a large dough: as many passes as the horizon holds (at least one).
+        n = _steps_for(ROLL_MAX_STROKE_M, step)
+        # A tighter per-step limit than the cpu profile's: as many passes as the horizon holds (at least one).
         passes = max(1, min(skill["passes"], (horizon - len(actions)) // n))
         for sign in (1, -1, 1)[:passes]:
             actions += _segment([*(sign * direction * stroke), 0, 0, 0], n)

@@ -134,13 +134,19 @@ def test_resume_skips_finished_demos_and_remakes_those_of_an_older_skill(dataset
     assert len(load_dataset(out)) == 8
 
 
-def test_roll_demos_roll_two_passes(dataset):
-    """Every roll demo strokes forward and back once (skill version 2), whatever its seed."""
+def test_roll_demos_follow_one_schedule(dataset):
+    """Every roll demo (skill version 3) presses, strokes forward and back once, each phase in the same steps
+    whatever its seed; only the distances differ."""
+    schedules = []
     for index in (0, 1):
-        xy = load_demo(demo_path(dataset[0], "roll", index)).actions[:, :2]
+        actions = load_demo(demo_path(dataset[0], "roll", index)).actions
+        xy = actions[:, :2]
         moves = xy[np.linalg.norm(xy, axis=1) > 1e-6]
         along = np.sign(moves @ moves[0])  # +1 forward, -1 back
         assert 1 + np.count_nonzero(along[1:] != along[:-1]) == 2  # seed 0 rolled 3 passes under version 1
+        schedules.append((np.abs(actions[:, 2]) > 1e-6, np.linalg.norm(xy, axis=1) > 1e-6))
+    for a, b in zip(*schedules, strict=True):
+        assert np.array_equal(a, b)
 
 
 def same_demos_as(dataset, out, task):
