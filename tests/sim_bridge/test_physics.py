@@ -50,7 +50,7 @@ def test_mass_is_conserved_and_the_pin_does_not_penetrate(DoughSim):
     scene, instance = roll_scene()
     sim = DoughSim(CONFIG, 1)
     sim.reset([scene], settle_steps=2)
-    actions = scripted_actions(instance)[:12]  # press down, then roll
+    actions = scripted_actions(instance)[:14]  # the press (12 steps), then rolling
     for action in actions:
         sim.step(action[None])
         assert sim.grid_mass()[0] == pytest.approx(sim.particle_mass()[0], rel=1e-4)
