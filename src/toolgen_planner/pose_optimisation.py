@@ -76,7 +76,7 @@ class ToolCloud:
     into the tool frame and the tree is built once. The nearest-neighbour search runs without autograd;
     gradients flow through the matched pairs, as through the min of a brute-force Chamfer. The search is
     Open3D's exact k-d tree (float64, threaded): the same neighbours as scipy's cKDTree, and it took
-    `toolgen bench plan`'s total_s from 1.02 to 0.80 s here (scipy with 2 workers was slower than with 1).
+    `toolgen bench plan`'s total_s from 0.99 to 0.87 s here (scipy with 2 workers was slower than with 1).
     """
 
     def __init__(self, points: torch.Tensor):

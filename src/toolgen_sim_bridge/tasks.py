@@ -50,7 +50,7 @@ ROLL_CLEARANCE_M = (0.003, 0.015)  # above the dough at the reset pose
 ROLL_STROKE_SHARE = 0.45  # of the goal sheet's length
 # The longest press and stroke the sampler can draw; the schedule gives them as many steps as they need at the
 # per-step limit (the sheet is at least as wide as the dough, so its length is at most x * height / thickness).
-_ROLL_X, _ROLL_Y, _ROLL_HEIGHT = DOUGH_SIZES_M["roll"]
+_ROLL_X, _, _ROLL_HEIGHT = DOUGH_SIZES_M["roll"]
 ROLL_MAX_PRESS_M = _ROLL_HEIGHT[1] + ROLL_CLEARANCE_M[1] - ROLL_SHEET_THICKNESS_M[0]
 ROLL_MAX_STROKE_M = ROLL_STROKE_SHARE * _ROLL_X[1] * _ROLL_HEIGHT[1] / ROLL_SHEET_THICKNESS_M[0]
 
