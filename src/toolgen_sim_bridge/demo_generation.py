@@ -22,6 +22,7 @@ from toolgen_common.dataset import (
     Demo,
     demo_path,
     load_demo,
+    load_manifest,
     save_demo,
     skill_version,
     write_manifest,
@@ -163,11 +164,25 @@ def generate(
                 _run_job(job, str(out), None)
                 bar.advance(f"{job.task} {job.index}")
     elapsed = time.perf_counter() - started
-    write_manifest(out, [(j.task, j.index, j.seed) for j in jobs], profile=profile, base_seed=base_seed,
-                   refine_iters=refine_iters, n_particles=n_particles or "per task")  # fmt: skip
+    settings = dict(profile=profile, base_seed=base_seed, refine_iters=refine_iters,
+                    n_particles=n_particles or "per task")  # fmt: skip
+    entries = _other_tasks_entries(out, tuple(tasks), settings) + [(j.task, j.index, j.seed) for j in jobs]
+    write_manifest(out, sorted(entries, key=lambda e: (TASKS.index(e[0]), e[1])), **settings)
     return {"generated": len(todo), "of_older_skill": stale, "skipped": len(jobs) - len(todo), "total": len(jobs),
             "wall_s": elapsed,
             "demos_per_hour": len(todo) / elapsed * 3600 if todo and elapsed > 0 else None}  # fmt: skip
+
+
+def _other_tasks_entries(out: Path, tasks: tuple[str, ...], settings: dict) -> list[tuple[str, int, int]]:
+    """The entries of the folder's manifest for tasks this run does not make, if it was made with the same
+    settings: `--tasks roll` remakes Roll's demos and the manifest still lists the others."""
+    try:
+        manifest = load_manifest(out)
+    except DatasetError:
+        return []
+    if any(manifest.get(key) != value for key, value in settings.items()):
+        return []
+    return [(e["task"], e["index"], e["seed"]) for e in manifest["demos"] if e["task"] not in tasks]
 
 
 def _threads_per_worker(workers: int) -> int:

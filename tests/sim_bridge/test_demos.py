@@ -134,6 +134,15 @@ def test_resume_skips_finished_demos_and_remakes_those_of_an_older_skill(dataset
     assert len(load_dataset(out)) == 8
 
 
+def test_making_one_task_keeps_the_others_in_the_manifest(dataset, tmp_path):
+    out = tmp_path / "ds"
+    shutil.copytree(dataset[0], out)
+    result = toolgen("demos", "generate", "--per-task", "2", "--tasks", "roll", "--out", str(out), *SMALL)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert json.loads(result.stdout)["generated"] == 0
+    assert json.loads((out / "manifest.json").read_text()) == json.loads((dataset[0] / "manifest.json").read_text())
+
+
 def test_roll_demos_follow_one_schedule(dataset):
     """Every roll demo (skill version 3) presses, strokes forward and back once, each phase in the same steps
     whatever its seed; only the distances differ."""
