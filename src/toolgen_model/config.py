@@ -44,6 +44,10 @@ class ModelConfig(_DictConfig):
     # noise_std) to the reset pose; "gaussian" starts from N(0, noise_std^2) as PointFlow does. Measured on roll
     # demos (README, "G_reset: choosing the generator"): "tool" learns the reset cloud far faster on this CPU.
     reset_source: str = "tool"
+    # G_reset's centroid head (where the "tool" source is placed): 1 regresses one centroid (MSE). K > 1 predicts
+    # K candidates with weights, trained winner-takes-all, and sampling draws one by its weight: a goal that two
+    # placements reach equally (a centred Roll sheet: start on either side) gets one of them, not their mean.
+    centre_modes: int = 1
     noise_std: float = 0.05  # model units
     sampling_steps: int = 10  # Heun steps from noise to a tool cloud
 

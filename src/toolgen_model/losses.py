@@ -29,8 +29,8 @@ def losses(net: ToolGenNet, batch: Batch, train: TrainConfig, g: torch.Generator
 
     condition = net.reset_condition(scene, own)
     x1 = batch.reset
-    centre = F.mse_loss(net.reset_centre(condition), x1.mean(1))
-    x0 = net.reset_source(batch.source, condition, g)
+    centre, nearest = centre_loss(net, condition, x1.mean(1))
+    x0 = net.reset_source(batch.source, condition, g, centre=nearest)
     t = torch.rand(B, generator=g)
     xt = (1 - t[:, None, None]) * x0 + t[:, None, None] * x1
     reset = F.mse_loss(net.reset_velocity(xt, t, condition), x1 - x0)
@@ -38,6 +38,26 @@ def losses(net: ToolGenNet, batch: Batch, train: TrainConfig, g: torch.Generator
     path = path_loss(net, batch, train, g)
     total = reset + train.centre_weight * centre + train.score_weight * score + train.path_weight * path
     return {"reset": reset, "centre": centre, "score": score, "path": path, "total": total}
+
+
+WTA_RELAXATION = 0.05  # share of the candidate loss spread over the losing candidates (none is left untrained)
+MODE_WEIGHT = 0.01  # of the candidates' cross-entropy, against the winner's squared distance (~5e-3 model units^2)
+
+
+def centre_loss(net: ToolGenNet, condition: torch.Tensor, truth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """G_reset's centroid loss against the true reset centroids (B, 3), and the candidate nearest to each (B, 3),
+    where training places the source. One candidate: its MSE. K: relaxed winner-takes-all (the nearest candidate's
+    squared distance, WTA_RELAXATION of it spread over the others) plus the cross-entropy of the weights
+    against the nearest."""
+    means, logits = net.centre_candidates(condition)
+    K = means.shape[1]
+    if K == 1:
+        return F.mse_loss(means[:, 0], truth), means[:, 0]
+    squared = (means - truth[:, None]).pow(2).mean(-1)  # (B, K)
+    winner = squared.argmin(1)
+    nearest = means[torch.arange(len(winner)), winner]
+    share = F.one_hot(winner, K) * (1 - WTA_RELAXATION) + WTA_RELAXATION / K
+    return (share * squared).sum(1).mean() + MODE_WEIGHT * F.cross_entropy(logits, winner), nearest
 
 
 def path_loss(net: ToolGenNet, batch: Batch, train: TrainConfig, g: torch.Generator) -> torch.Tensor:

@@ -79,7 +79,9 @@ class ToolGenNet(nn.Module):
         self.score_head = mlp([joint, 128, 64, 1], last_activation=False)
         self.condition = mlp([joint, config.condition_width, config.condition_width], last_activation=False)
         self.velocity = VelocityField(config.condition_width, config.velocity_width, config.velocity_layers)
-        self.reset_centre = mlp([config.condition_width, 128, 3], last_activation=False)
+        modes = config.centre_modes
+        self.reset_centre = mlp([config.condition_width, 128, 3 * modes + (modes if modes > 1 else 0)],
+                                last_activation=False)  # fmt: skip
         self.path_encoder = PointNet2Segmentation(3, config.path_width)
         self.path_head = mlp([config.path_width, config.path_width, 3 * config.horizon], last_activation=False)
 
@@ -107,15 +109,35 @@ class ToolGenNet(nn.Module):
     def reset_velocity(self, x: torch.Tensor, t: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
         return self.velocity(x, t, condition)
 
+    def centre_candidates(self, condition: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The reset centroid's candidates (B, K, 3) and their logits (B, K) (K = config.centre_modes; one
+        candidate with logit 0 when K is 1)."""
+        out = self.reset_centre(condition)
+        K = self.config.centre_modes
+        if K == 1:
+            return out[:, None, :], torch.zeros(out.shape[0], 1, dtype=out.dtype)
+        return out[:, : 3 * K].reshape(-1, K, 3), out[:, 3 * K :]
+
+    def sample_centre(self, condition: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """A reset centroid (B, 3) per condition: a candidate drawn by its weight."""
+        means, logits = self.centre_candidates(condition)
+        if means.shape[1] == 1:
+            return means[:, 0]
+        pick = torch.multinomial(torch.softmax(logits, -1), 1, generator=generator)[:, 0]
+        return means[torch.arange(len(pick)), pick]
+
     def reset_source(
-        self, tool_points: torch.Tensor, condition: torch.Tensor, generator: torch.Generator | None = None
-    ) -> torch.Tensor:
+        self, tool_points: torch.Tensor, condition: torch.Tensor, generator: torch.Generator | None = None,
+        centre: torch.Tensor | None = None,
+    ) -> torch.Tensor:  # fmt: skip
         """A source sample x0 (B, N, 3) for the canonicalised real-tool points (B, N, 3): with reset_source "tool",
-        those points placed at the reset centroid the condition predicts (`reset_centre`), jittered by noise_std."""
+        those points placed at `centre` (B, 3) (default: a centroid drawn from `sample_centre`), jittered by
+        noise_std."""
         noise = self.config.noise_std * torch.randn(tool_points.shape, generator=generator, dtype=tool_points.dtype)
         if self.config.reset_source == "gaussian":
             return noise
-        return tool_points + self.reset_centre(condition).detach()[:, None, :] + noise
+        centre = self.sample_centre(condition, generator) if centre is None else centre
+        return tool_points + centre.detach()[:, None, :] + noise
 
     @torch.no_grad()
     def sample_reset(

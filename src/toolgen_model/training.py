@@ -14,7 +14,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import torch
@@ -125,6 +125,24 @@ def plot_curves(history: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+def _initial_weights(initial: dict, path, network: str, model_config, log) -> dict:
+    """The state dict a fine-tune starts from: the checkpoint's, for the same network and model config. A ToolGen
+    checkpoint that differs only in centre_modes gives everything but the centroid head, which starts afresh."""
+    same_network = initial.get("network", "toolgen") == network
+    config = type(model_config).from_dict(initial["model_config"]) if same_network else None
+    state = initial["state_dict"]
+    if network == "toolgen" and config is not None and config.centre_modes != model_config.centre_modes:
+        config = replace(config, centre_modes=model_config.centre_modes)
+        log(f"[train] centre_modes {initial['model_config'].get('centre_modes', 1)} -> {model_config.centre_modes}: "
+            "a new centroid head, the rest from the checkpoint")  # fmt: skip
+        fresh = ToolGenNet(model_config).reset_centre.state_dict()
+        state = {k: v for k, v in state.items() if not k.startswith("reset_centre.")}
+        state |= {f"reset_centre.{k}": v for k, v in fresh.items()}
+    if config != model_config:
+        raise CheckpointError(f"{path}: its model config differs from this run's; cannot start from it")
+    return state
+
+
 def train(
     data_dir: str | Path,
     out_dir: str | Path,
@@ -164,7 +182,7 @@ def train(
         same = {k: v for k, v in train_config.to_dict().items() if k != "time_limit_min"}
         if (
             state.get("network", "toolgen") != network
-            or state["model_config"] != model_config.to_dict()
+            or type(model_config).from_dict(state["model_config"]) != model_config
             or {k: v for k, v in state["train_config"].items() if k != "time_limit_min"} != same
         ):
             raise CheckpointError(f"{last_path}: was trained with other configs; resume with the same ones")
@@ -180,9 +198,7 @@ def train(
             log(f"[train] nothing to resume in {out}; starting")
         if init is not None:
             initial = read_checkpoint(init)
-            if initial.get("network", "toolgen") != network or initial["model_config"] != model_config.to_dict():
-                raise CheckpointError(f"{init}: its model config differs from this run's; cannot start from it")
-            net.load_state_dict(initial["state_dict"])
+            net.load_state_dict(_initial_weights(initial, init, network, model_config, log))
             origin = {"path": str(init), "metadata": initial["metadata"]}
             log(f"[train] starting from the weights of {init}")
     out.mkdir(parents=True, exist_ok=True)

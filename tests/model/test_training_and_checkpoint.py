@@ -84,3 +84,54 @@ def test_checkpoint_round_trip_and_damaged_files(tmp_path):
     torch.save(nan, tmp_path / "nan.pt")
     with pytest.raises(CheckpointError, match="NaN"):
         load_model(tmp_path / "nan.pt")
+
+
+def _fit_centres(modes: int, targets: torch.Tensor, condition: torch.Tensor):
+    """Train only the centroid head of a tiny net (centre_modes = modes) on one condition with these targets."""
+    from toolgen_model.losses import centre_loss
+
+    torch.manual_seed(0)
+    net = ToolGenNet(ModelConfig(**{**TINY.to_dict(), "centre_modes": modes}))
+    optimiser = torch.optim.Adam(net.reset_centre.parameters(), lr=1e-2)
+    for _ in range(400):
+        optimiser.zero_grad()
+        centre_loss(net, condition.expand(len(targets), -1), targets)[0].backward()
+        optimiser.step()
+    return net
+
+
+def test_a_mixture_centroid_keeps_both_placements_of_a_two_sided_goal():
+    """One scene, two equally good reset centroids (+-0.3 along x): one regressed centroid learns their mean, in
+    between; three candidates learn both, and samples land on each side, none in the middle."""
+    condition = torch.randn(1, TINY.condition_width, generator=torch.Generator().manual_seed(1))
+    targets = torch.tensor([[0.3, 0.0, 0.1], [-0.3, 0.0, 0.1]]).repeat(8, 1)
+    single = _fit_centres(1, targets, condition)
+    assert single.sample_centre(condition)[0, 0].abs() < 0.05  # the mean of the two sides
+    mixture = _fit_centres(3, targets, condition)
+    samples = mixture.sample_centre(condition.expand(200, -1), torch.Generator().manual_seed(2))
+    sides = samples[:, 0]
+    assert ((sides - 0.3).abs() < 0.05).sum() > 40 and ((sides + 0.3).abs() < 0.05).sum() > 40
+    assert ((sides.abs() - 0.3).abs() < 0.05).all()  # every sample on one of the two sides
+
+
+def test_a_checkpoint_written_before_centre_modes_existed_loads_and_starts_a_fine_tune(tiny_dataset, tmp_path):
+    save_model(tmp_path / "m.pt", ToolGenNet(TINY), {"note": "old"})
+    payload = torch.load(tmp_path / "m.pt", weights_only=False)
+    del payload["model_config"]["centre_modes"]  # as the shipped weights were written
+    torch.save(payload, tmp_path / "m.pt")
+    loaded, _ = load_model(tmp_path / "m.pt")
+    assert loaded.config == TINY
+    run = train(tiny_dataset, tmp_path / "tuned", TINY, TrainConfig(epochs=1, batch_size=6), init=tmp_path / "m.pt")
+    assert len(run.history) == 1
+    # A fine-tune with a mixture centroid from it: a new head of 3 candidates, every other weight the checkpoint's.
+    three = ModelConfig(**{**TINY.to_dict(), "centre_modes": 3})
+    frozen = TrainConfig(epochs=1, batch_size=6, learning_rate=1e-12, min_learning_rate=0.0)
+    train(tiny_dataset, tmp_path / "three", three, frozen, init=tmp_path / "m.pt")
+    mixture, _ = load_model(tmp_path / "three" / "model.pt")
+    assert mixture.config.centre_modes == 3 and mixture.centre_candidates(torch.zeros(2, 32))[0].shape == (2, 3, 3)
+    for name, value in loaded.state_dict().items():
+        if not name.startswith("reset_centre."):
+            torch.testing.assert_close(mixture.state_dict()[name], value, rtol=0, atol=1e-6)
+    with pytest.raises(CheckpointError, match="model config differs"):
+        train(tiny_dataset, tmp_path / "wide", ModelConfig(**{**three.to_dict(), "path_width": 40}), frozen,
+              init=tmp_path / "m.pt")  # fmt: skip
