@@ -30,6 +30,7 @@ from __future__ import annotations
 import json
 import os
 import zlib
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -168,12 +169,12 @@ def load_dataset(root: str | Path, split: str | None = None, task: str | None = 
         e for e in manifest["demos"] if (split is None or e["split"] == split) and (task is None or e["task"] == task)
     ]
     demos = [load_demo(Path(root) / e["file"]) for e in entries]
-    for name in sorted({d.task for d in demos}):
-        counts: dict[int, int] = {}
-        for demo in (d for d in demos if d.task == name):
-            counts[skill_version(demo)] = counts.get(skill_version(demo), 0) + 1
+    versions: dict[str, Counter] = {}
+    for demo in demos:
+        versions.setdefault(demo.task, Counter())[skill_version(demo)] += 1
+    for name, counts in sorted(versions.items()):
         if len(counts) > 1:
-            raise DatasetError(f"{root}: {name} demos of different skill versions (version: demos) {counts}; "
+            raise DatasetError(f"{root}: {name} demos of different skill versions (version: demos) {dict(counts)}; "
                                "rerun `toolgen demos generate` on it, which remakes the older ones")  # fmt: skip
     return demos
 

@@ -125,9 +125,10 @@ def plot_curves(history: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def _initial_weights(initial: dict, path, network: str, model_config, log) -> dict:
-    """The state dict a fine-tune starts from: the checkpoint's, for the same network and model config. A ToolGen
-    checkpoint that differs only in centre_modes gives everything but the centroid head, which starts afresh."""
+def _initial_weights(initial: dict, path, net, network: str, model_config, log) -> dict:
+    """The state dict a fine-tune of `net` starts from: the checkpoint's, for the same network and model config. A
+    ToolGen checkpoint that differs only in centre_modes gives everything but the centroid head, which keeps
+    `net`'s fresh one."""
     same_network = initial.get("network", "toolgen") == network
     config = type(model_config).from_dict(initial["model_config"]) if same_network else None
     state = initial["state_dict"]
@@ -135,9 +136,8 @@ def _initial_weights(initial: dict, path, network: str, model_config, log) -> di
         config = replace(config, centre_modes=model_config.centre_modes)
         log(f"[train] centre_modes {initial['model_config'].get('centre_modes', 1)} -> {model_config.centre_modes}: "
             "a new centroid head, the rest from the checkpoint")  # fmt: skip
-        fresh = ToolGenNet(model_config).reset_centre.state_dict()
         state = {k: v for k, v in state.items() if not k.startswith("reset_centre.")}
-        state |= {f"reset_centre.{k}": v for k, v in fresh.items()}
+        state |= {f"reset_centre.{k}": v for k, v in net.reset_centre.state_dict().items()}
     if config != model_config:
         raise CheckpointError(f"{path}: its model config differs from this run's; cannot start from it")
     return state
@@ -198,7 +198,7 @@ def train(
             log(f"[train] nothing to resume in {out}; starting")
         if init is not None:
             initial = read_checkpoint(init)
-            net.load_state_dict(_initial_weights(initial, init, network, model_config, log))
+            net.load_state_dict(_initial_weights(initial, init, net, network, model_config, log))
             origin = {"path": str(init), "metadata": initial["metadata"]}
             log(f"[train] starting from the weights of {init}")
     out.mkdir(parents=True, exist_ok=True)
