@@ -78,7 +78,7 @@ def child(mode: str, svd: str) -> dict:
     return out
 
 
-def run(svd: str = "jacobi") -> dict:
+def run(svd: str = "warm_jacobi") -> dict:
     with tempfile.TemporaryDirectory(prefix="toolgen-taichi-cache-") as cache:
         env = {**os.environ, "TOOLGEN_TAICHI_CACHE": cache}
         results = []
@@ -112,11 +112,12 @@ def run(svd: str = "jacobi") -> dict:
 
 
 def physics(tasks=None, seed: int = 0, threads: int | None = None) -> dict:
-    """The faster SVD against Taichi's (config.svd "jacobi" vs "sifakis"): per task, the scripted skill's 50-step
-    rollout with the training tool under both, the largest particle deviation between them at the end and the
-    normalized Chamfer decrease of each, and the seconds each rollout took."""
+    """The fast SVDs against Taichi's (config.svd "jacobi" and "warm_jacobi" vs "sifakis", the original path): per
+    task, the scripted skill's 50-step rollout with the training tool under each, the largest particle deviation of
+    each fast one from the original at the end, the normalized Chamfer decrease of each, and the seconds each
+    rollout took."""
     from toolgen_common import HORIZON, TASKS
-    from toolgen_sim_bridge.config import sim_config
+    from toolgen_sim_bridge.config import SVD_METHODS, sim_config
     from toolgen_sim_bridge.env import DoughSim
     from toolgen_sim_bridge.library import load_library_tool
     from toolgen_sim_bridge.rollout import chamfer_scores, simulate
@@ -124,10 +125,11 @@ def physics(tasks=None, seed: int = 0, threads: int | None = None) -> dict:
     from toolgen_sim_bridge.tasks import sample_task, scripted_actions, task_config
 
     init_taichi("cpu", cpu_threads=threads)
+    fast = [svd for svd in SVD_METHODS if svd != "sifakis"]
     report = {}
     for task in tasks or TASKS:
         row, ends = {}, {}
-        for svd in ("sifakis", "jacobi"):  # the original path first: its rollout is the scoops' goal
+        for svd in ("sifakis", *fast):  # the original path first: its rollout is the scoops' goal
             config = task_config(sim_config("cpu", svd=svd), task)
             instance = sample_task(task, seed, config.n_particles)
             tool = load_library_tool(instance.tool_name, resolution=config.sdf_resolution)
@@ -138,11 +140,12 @@ def physics(tasks=None, seed: int = 0, threads: int | None = None) -> dict:
             goal = instance.goal if instance.goal is not None else ends.get("sifakis", frames[-1])  # fmt: skip
             ends[svd] = frames[-1]
             row[f"ncd_{svd}"] = round(chamfer_scores(frames[0], frames[-1], goal)[0], 4)
-        deviation = np.linalg.norm(ends["jacobi"] - ends["sifakis"], axis=1)
-        row["max_particle_deviation_mm"] = round(float(deviation.max()) * 1e3, 3)
-        row["p99_particle_deviation_mm"] = round(float(np.percentile(deviation, 99)) * 1e3, 3)
-        row["mean_particle_deviation_mm"] = round(float(deviation.mean()) * 1e3, 4)
-        row["particles_off_by_1mm"] = int((deviation > 1e-3).sum())
+        for svd in fast:
+            deviation = np.linalg.norm(ends[svd] - ends["sifakis"], axis=1)
+            row[f"{svd}_max_particle_deviation_mm"] = round(float(deviation.max()) * 1e3, 3)
+            row[f"{svd}_p99_particle_deviation_mm"] = round(float(np.percentile(deviation, 99)) * 1e3, 3)
+            row[f"{svd}_mean_particle_deviation_mm"] = round(float(deviation.mean()) * 1e3, 4)
+            row[f"{svd}_particles_off_by_1mm"] = int((deviation > 1e-3).sum())
         row["particles"] = len(deviation)
         report[task] = row
     return report

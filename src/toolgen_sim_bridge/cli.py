@@ -260,7 +260,7 @@ def register(commands, bench) -> None:
     p.add_argument("--task", choices=TASKS, default="roll", help="the dough task (default: roll)")
     p.add_argument("--batch", type=int, default=4, help="episodes (environments) in the batch")
     p.add_argument("--threads", type=int, help="Taichi CPU threads (default: all cores)")
-    p = add_benchmark(bench, "sim-physics", "the fast SVD against Taichi's: scripted rollouts per task, particle "
+    p = add_benchmark(bench, "sim-physics", "the fast SVDs against Taichi's: scripted rollouts per task, particle "
                       "deviation and scores", _bench_sim_physics)  # fmt: skip
     p.add_argument("--tasks", nargs="+", choices=TASKS, help="default: all four")
     p.add_argument("--seed", type=int, default=0)

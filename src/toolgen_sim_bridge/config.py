@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from toolgen_common.validation import check_range
 
 PROFILES = ("cpu", "paper")
-SVD_METHODS = ("jacobi", "sifakis")
+SVD_METHODS = ("warm_jacobi", "jacobi", "sifakis")
 # Plan execution: bounded simulator steps per waypoint (the public release tracks each waypoint with up to 5).
 DEFAULT_STEPS_PER_WAYPOINT = 5
 
@@ -70,9 +70,11 @@ class SimConfig:
     contact_softness_per_m: float = 0.0  # 0 = hard contact; ~1300 spreads contact over ~2 mm (for gradients)
     sdf_resolution: int = 64  # SDF grid cells per axis for each tool
     max_particle_speed_m_s: float = 5.0  # faster means the state exploded
-    # The particles' 3x3 SVD: "jacobi" (four cyclic sweeps of exact Jacobi rotations, 2.8x faster) or "sifakis"
-    # (Taichi's ti.svd, the original path, kept for checks); both reconstruct F to ~1e-6 in float32.
-    svd: str = "jacobi"
+    # The particles' 3x3 SVD: "warm_jacobi" (Jacobi sweeps from each particle's V of the substep before, until
+    # converged: most particles need one; differentiable solvers factorise as "jacobi"), "jacobi" (four cyclic sweeps
+    # of exact Jacobi rotations from the identity, 2.8x faster than sifakis) or "sifakis" (Taichi's ti.svd, the
+    # original path, kept for checks); all reconstruct F to ~1e-6 in float32.
+    svd: str = "warm_jacobi"
 
     def __post_init__(self):
         if self.contact_margin_m == 0.0:

@@ -20,6 +20,10 @@ import taichi as ti
 
 from toolgen_sim_bridge.config import SimConfig
 
+JACOBI_SWEEPS = 4
+# Relative off-diagonal left by the warm-started SVD: F is rebuilt as closely as by four cold sweeps (~1e-6).
+WARM_SVD_TOLERANCE = 1e-7
+
 
 @ti.func
 def quat_to_matrix(q):
@@ -60,16 +64,9 @@ def jacobi_rotation(S, V, p: ti.template(), q: ti.template()):
 
 
 @ti.func
-def jacobi_svd(A):
-    """U, sig (3-vector), V with A = U diag(sig) V^T: V diagonalises A^T A by four cyclic Jacobi sweeps, U is A V
-    orthonormalised (Gram-Schmidt), sig[2] < 0 where det A < 0. Unsorted. Needs no singular value near 0 (dough's
-    are >= 0.05 after every return mapping)."""
-    S = A.transpose() @ A
-    V = ti.Matrix.identity(ti.f32, 3)
-    for _ in ti.static(range(4)):
-        S, V = jacobi_rotation(S, V, 0, 1)
-        S, V = jacobi_rotation(S, V, 0, 2)
-        S, V = jacobi_rotation(S, V, 1, 2)
+def left_vectors(A, V):
+    """U and sig of A = U diag(sig) V^T for the V that diagonalises A^T A: U is A V orthonormalised (Gram-Schmidt),
+    sig[2] < 0 where det A < 0."""
     B = A @ V
     b0 = ti.Vector([B[0, 0], B[1, 0], B[2, 0]])
     b1 = ti.Vector([B[0, 1], B[1, 1], B[2, 1]])
@@ -80,7 +77,55 @@ def jacobi_svd(A):
     s1 = b1.norm()
     u1 = b1 / s1
     u2 = u0.cross(u1)
-    return ti.Matrix.cols([u0, u1, u2]), ti.Vector([s0, s1, u2.dot(b2)]), V
+    return ti.Matrix.cols([u0, u1, u2]), ti.Vector([s0, s1, u2.dot(b2)])
+
+
+@ti.func
+def jacobi_sweep(S, V):
+    S, V = jacobi_rotation(S, V, 0, 1)
+    S, V = jacobi_rotation(S, V, 0, 2)
+    S, V = jacobi_rotation(S, V, 1, 2)
+    return S, V
+
+
+@ti.func
+def jacobi_svd(A):
+    """U, sig (3-vector), V with A = U diag(sig) V^T: V diagonalises A^T A by four cyclic Jacobi sweeps (U and sig:
+    `left_vectors`). Unsorted. Needs no singular value near 0 (dough's are >= 0.05 after every return mapping)."""
+    S = A.transpose() @ A
+    V = ti.Matrix.identity(ti.f32, 3)
+    for _ in ti.static(range(JACOBI_SWEEPS)):
+        S, V = jacobi_sweep(S, V)
+    U, sig = left_vectors(A, V)
+    return U, sig, V
+
+
+@ti.func
+def orthonormalised(V):
+    """V's columns made orthonormal again (Gram-Schmidt; the third as the cross product: a rotation)."""
+    v0 = ti.Vector([V[0, 0], V[1, 0], V[2, 0]]).normalized()
+    v1 = ti.Vector([V[0, 1], V[1, 1], V[2, 1]])
+    v1 = (v1 - v0.dot(v1) * v0).normalized()
+    return ti.Matrix.cols([v0, v1, v0.cross(v1)])
+
+
+@ti.func
+def warm_jacobi_svd(A, V_start):
+    """`jacobi_svd` started from V_start, a rotation that nearly diagonalises A^T A (the particle's V of the
+    substep before: F changed by I + dt C since), sweeping only while the off-diagonal of V^T A^T A V exceeds
+    WARM_SVD_TOLERANCE of its diagonal (at most JACOBI_SWEEPS). Most particles need one sweep, those at rest none.
+    V_start is orthonormalised first: rounding in the rotations would otherwise accumulate in it substep after
+    substep (1e-4 off orthogonal after 300 substeps), and with it the error of U diag(sig) V^T."""
+    V = orthonormalised(V_start)
+    S = V.transpose() @ (A.transpose() @ A) @ V
+    for _ in range(JACOBI_SWEEPS):
+        off = S[0, 1] * S[0, 1] + S[0, 2] * S[0, 2] + S[1, 2] * S[1, 2]
+        diagonal = S[0, 0] * S[0, 0] + S[1, 1] * S[1, 1] + S[2, 2] * S[2, 2]
+        if off <= WARM_SVD_TOLERANCE**2 * diagonal:
+            break
+        S, V = jacobi_sweep(S, V)
+    U, sig = left_vectors(A, V)
+    return U, sig, V
 
 
 @ti.data_oriented
@@ -118,6 +163,11 @@ class MPMSolver:
         self.sig = ti.field(vec, shape=(B, N), needs_grad=g)
         self.V = ti.field(mat, shape=(B, N), needs_grad=g)
         self.affine = ti.field(mat, shape=(B, N), needs_grad=g)
+        # Forward-only solvers with svd "warm_jacobi" keep each particle's V for the next substep's SVD (reverse mode
+        # recomputes substeps from checkpoints: the differentiable solver factorises cold, as "jacobi").
+        self.warm_svd = config.svd == "warm_jacobi" and not requires_grad
+        if self.warm_svd:
+            self.V_warm = ti.field(mat, shape=(B, N))
         self.tool_pos = ti.field(vec, shape=(B, n_pose_slots), needs_grad=g)
         self.tool_quat = ti.field(ti.types.vector(4, ti.f32), shape=(B, n_pose_slots), needs_grad=g)
         self.sdf = ti.field(ti.f32, shape=(B, self.R, self.R, self.R))
@@ -224,7 +274,8 @@ class MPMSolver:
 
     @ti.func
     def factorise(self, F):
-        """U, sig (3-vector), V of F = U diag(sig) V^T by the configured method (config.svd)."""
+        """U, sig (3-vector), V of F = U diag(sig) V^T by the configured method (config.svd; cold Jacobi for
+        "warm_jacobi")."""
         U, sig, V = ti.Matrix.zero(ti.f32, 3, 3), ti.Vector.zero(ti.f32, 3), ti.Matrix.zero(ti.f32, 3, 3)
         if ti.static(self.config.svd == "sifakis"):
             U, S, V = ti.svd(F)
@@ -294,11 +345,16 @@ class MPMSolver:
     @ti.kernel
     def particle_update(self, f_in: ti.i32, f_out: ti.i32):
         """trial_strain, svd and stress in one pass, without their scratch fields (the reverse pass recomputes
-        those with the three kernels)."""
+        those with the three kernels); the warm-started SVD where the solver has one (V_warm)."""
         for b, p in ti.ndrange(self.B, self.N):
             C = self.C[b, f_in, p]
             F_trial = (ti.Matrix.identity(ti.f32, 3) + self.params[3] * C) @ self.F[b, f_in, p]
-            U, sig, V = self.factorise(F_trial)
+            U, sig, V = ti.Matrix.zero(ti.f32, 3, 3), ti.Vector.zero(ti.f32, 3), ti.Matrix.zero(ti.f32, 3, 3)
+            if ti.static(self.warm_svd):
+                U, sig, V = warm_jacobi_svd(F_trial, self.V_warm[b, p])
+                self.V_warm[b, p] = V
+            else:
+                U, sig, V = self.factorise(F_trial)
             F_new, affine = self.return_map(b, U, sig, V, C)
             self.F[b, f_out, p] = F_new
             self.affine[b, p] = affine

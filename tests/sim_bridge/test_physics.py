@@ -257,10 +257,12 @@ def test_the_forward_substep_on_the_particles_cells_equals_the_whole_grid_subste
         sim.step(np.stack([action, action]))
     s, f = sim.solver, sim.frame
     state = {field: field.to_numpy() for field in (s.x, s.v, s.C, s.F)}
+    warm_start = s.V_warm.to_numpy()  # the SVD's start, which the substep moves on
     s.substep(f, 1 - f, 0)
     boxed = [field.to_numpy()[:, 1 - f] for field in state]
     for field, values in state.items():
         field.from_numpy(values)
+    s.V_warm.from_numpy(warm_start)
     s.clear_grid()
     s.particle_update(f, 1 - f)
     s.p2g_by_env(f)

@@ -1,5 +1,6 @@
-"""The simulator's fast SVD (config.svd "jacobi", the default) against Taichi's (the original path): the same
-factorisation of dough-like deformation gradients, and the same dough after a Roll rollout."""
+"""The simulator's fast SVDs against Taichi's (the original path): four cold Jacobi sweeps (config.svd "jacobi") and
+sweeps warm-started from the substep before ("warm_jacobi", the default) factorise dough-like deformation gradients
+as Taichi does, and roll the dough to the same place."""
 
 import numpy as np
 import pytest
@@ -65,16 +66,52 @@ def test_the_jacobi_svd_factorises_dough_deformations_as_taichis_does(ti):
     assert np.abs(jacobi[3] - sifakis[3]).max() < 1e-5  # the same singular values (up to order)
 
 
-def test_the_fast_svd_rolls_the_dough_as_the_original_path_does(ti):
-    """~40 s: Roll's scripted press and first strokes (20 steps) under both factorisations: the dough differs by
-    well under a tenth of a cell (bench sim-physics reports the full 50-step rollouts of every task)."""
+def test_the_warm_started_svd_stays_exact_over_thousands_of_substeps(ti):
+    """Each particle deforms a little per substep, as in a rollout, and carries its V to the next factorisation:
+    F stays rebuilt to float precision (the rotations' rounding, left to accumulate in V, rebuilt it 100x worse)."""
+    from toolgen_sim_bridge.mpm import warm_jacobi_svd
+
+    n, substeps = 512, 2000
+    rng = np.random.default_rng(3)
+    mat = ti.types.matrix(3, 3, ti.f32)
+    f_field, v_field, u_field, step = ti.field(mat, n), ti.field(mat, n), ti.field(mat, n), ti.field(mat, n)
+    sig = ti.Vector.field(3, ti.f32, n)
+
+    @ti.kernel
+    def substep():
+        for p in range(n):
+            A = step[p] @ f_field[p]
+            U, s, V = warm_jacobi_svd(A, v_field[p])
+            u_field[p], sig[p], v_field[p], f_field[p] = U, s, V, A
+
+    F = dough_like(n, rng)
+    F[: n // 2] = np.eye(3)  # at rest: repeated singular values throughout
+    f_field.from_numpy(F)
+    v_field.from_numpy(np.broadcast_to(np.eye(3, dtype=np.float32), (n, 3, 3)).copy())
+    worst = 0.0
+    for i in range(substeps):
+        increment = np.eye(3) + rng.normal(0, 2e-4, (n, 3, 3)) * (i % 3 != 0)  # some substeps leave F unchanged
+        step.from_numpy(increment.astype(np.float32))
+        substep()
+        if i % 500 == 499:
+            A, U, s, V = f_field.to_numpy(), u_field.to_numpy(), sig.to_numpy(), v_field.to_numpy()
+            worst = max(worst, float(np.abs(np.einsum("nij,nj,nkj->nik", U, s, V) - A).max()))
+            assert np.abs(np.einsum("nji,njk->nik", V, V) - np.eye(3)).max() < 1e-5
+    assert worst < 4e-6
+
+
+@pytest.mark.parametrize("fast", ["jacobi", "warm_jacobi"])
+def test_the_fast_svd_rolls_the_dough_as_the_original_path_does(ti, fast):
+    """~20 s each: Roll's scripted press and first strokes (20 steps) under Taichi's factorisation and a fast one:
+    the dough differs by well under a tenth of a cell (bench sim-physics reports the full 50-step rollouts of every
+    task)."""
     from toolgen_sim_bridge.config import sim_config
     from toolgen_sim_bridge.env import DoughSim, Scene
     from toolgen_sim_bridge.library import load_library_tool
     from toolgen_sim_bridge.tasks import sample_task, scripted_actions
 
     ends = {}
-    for svd in ("sifakis", "jacobi"):
+    for svd in ("sifakis", fast):
         config = sim_config("cpu", svd=svd)
         instance = sample_task("roll", 0, config.n_particles)
         sim = DoughSim(config, 1)
@@ -83,7 +120,7 @@ def test_the_fast_svd_rolls_the_dough_as_the_original_path_does(ti):
         for action in scripted_actions(instance)[:20]:
             sim.step(action[None])
         ends[svd] = sim.particles()[0]
-    moved = np.linalg.norm(ends["jacobi"] - instance.particles, axis=1).max()
-    deviation = np.linalg.norm(ends["jacobi"] - ends["sifakis"], axis=1)
+    moved = np.linalg.norm(ends[fast] - instance.particles, axis=1).max()
+    deviation = np.linalg.norm(ends[fast] - ends["sifakis"], axis=1)
     assert moved > 0.01  # the pin did press the dough
     assert 0 < deviation.max() < 0.1 * config.dx and deviation.mean() < 0.01 * config.dx  # two paths, one result
