@@ -64,7 +64,9 @@ def child(mode: str, svd: str) -> dict:
 
         batched = _measure(4, 320, svd)
         episode = (sim_config("cpu", svd=svd), "roll", load_library_tool("pin_plain"))
-        run_rollout(*episode, seed=1)  # compiles the kernels for the task's particle count: not part of an episode
+        # Compiles the kernels for the task's particle count, into the simulator run_rollout keeps: not part of an
+        # episode (an evaluation worker keeps its simulator too).
+        run_rollout(*episode, seed=1)
         t0 = time.perf_counter()
         run_rollout(*episode, seed=0)
         out.update(

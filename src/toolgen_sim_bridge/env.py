@@ -76,6 +76,19 @@ def check_actions(actions: np.ndarray, config: SimConfig) -> None:
             )
 
 
+_FORWARD_SIM: dict = {}
+
+
+def forward_sim(config: SimConfig) -> DoughSim:
+    """One forward-only, single-environment DoughSim for `config`, kept for the next call with the same
+    configuration: building one compiles or loads all its kernels (about 3.5 s from the cache here), which
+    back-to-back rollouts would pay each time. Each reset() starts a new scene; the last configuration's is kept."""
+    if config not in _FORWARD_SIM:
+        _FORWARD_SIM.clear()
+        _FORWARD_SIM[config] = DoughSim(config, 1)
+    return _FORWARD_SIM[config]
+
+
 class DoughSim:
     """Batched MPM environments. Forward-only by default; `requires_grad=True` keeps one env step's substep
     states and the state at every step's start, for `differentiable_rollout` (memory per environment about

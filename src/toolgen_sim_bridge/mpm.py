@@ -509,14 +509,17 @@ class MPMSolver:
             base = ti.cast(ti.floor(xg - 0.5), ti.i32)
             fx = xg - ti.cast(base, ti.f32)
             w = [0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1) ** 2, 0.5 * (fx - 0.5) ** 2]
+            # C = 4/dx sum_node w v (node - fx)^T: the sums of w v times each node offset (0, 1 or 2: added that
+            # often), less new_v fx^T once, instead of an outer product per node.
             new_v = ti.Vector.zero(ti.f32, 3)
-            new_C = ti.Matrix.zero(ti.f32, 3, 3)
+            moments = [ti.Vector.zero(ti.f32, 3) for _ in ti.static(range(3))]
             for i, j, k in ti.static(ti.ndrange(3, 3, 3)):
-                dpos = ti.cast(ti.Vector([i, j, k]), ti.f32) - fx
-                g_v = self.grid_v_out[b, base + ti.Vector([i, j, k])]
-                weight = w[i][0] * w[j][1] * w[k][2]
-                new_v += weight * g_v
-                new_C += 4 * self.inv_dx * weight * g_v.outer_product(dpos)
+                weighted = w[i][0] * w[j][1] * w[k][2] * self.grid_v_out[b, base + ti.Vector([i, j, k])]
+                new_v += weighted
+                for axis, offset in ti.static(enumerate((i, j, k))):
+                    for _ in ti.static(range(offset)):
+                        moments[axis] += weighted
+            new_C = ti.Matrix.cols([moments[d] - new_v * fx[d] for d in ti.static(range(3))]) * (4 * self.inv_dx)
             self.v[b, f_out, p] = new_v
             self.C[b, f_out, p] = new_C
             self.x[b, f_out, p] = ti.min(ti.max(self.x[b, f_in, p] + dt * new_v, lo), hi)

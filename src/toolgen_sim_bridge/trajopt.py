@@ -19,7 +19,7 @@ import torch
 
 from toolgen_common.geometry import chamfer, nearest_sq_dist, quat_to_matrix
 from toolgen_sim_bridge.config import SimConfig, TrajOptConfig
-from toolgen_sim_bridge.env import DoughSim, Scene, clip_actions
+from toolgen_sim_bridge.env import DoughSim, Scene, clip_actions, forward_sim
 from toolgen_sim_bridge.motion import substep_poses
 from toolgen_sim_bridge.plan_execution import SETTLE_STEPS
 from toolgen_sim_bridge.tasks import TaskInstance
@@ -52,7 +52,7 @@ def _differentiable_sim(config: SimConfig, horizon: int) -> DoughSim:
 
 
 def settled_particles(config: SimConfig, instance: TaskInstance) -> np.ndarray:
-    sim = DoughSim(config, 1)
+    sim = forward_sim(config)
     sim.reset([Scene(instance.particles, instance.volume_m3, None, instance.reset_pose)], settle_steps=SETTLE_STEPS)
     return sim.particles()[0]
 
