@@ -80,7 +80,11 @@ def child(mode: str, svd: str) -> dict:
     return out
 
 
-def run(svd: str = "warm_jacobi") -> dict:
+def run(svd: str | None = None) -> dict:
+    """svd None: the configuration's default."""
+    from toolgen_sim_bridge.config import sim_config
+
+    svd = svd or sim_config("cpu").svd
     with tempfile.TemporaryDirectory(prefix="toolgen-taichi-cache-") as cache:
         env = {**os.environ, "TOOLGEN_TAICHI_CACHE": cache}
         results = []
@@ -92,8 +96,6 @@ def run(svd: str = "warm_jacobi") -> dict:
                 raise RuntimeError(f"bench child ({mode}) failed:\n{proc.stderr[-2000:]}")
             results.append(json.loads(proc.stdout.strip().splitlines()[-1]))
     full, warm = results
-    from toolgen_sim_bridge.config import sim_config
-
     config = sim_config("cpu", svd=svd)
     return {
         "profile": "cpu",
