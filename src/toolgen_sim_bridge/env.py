@@ -76,17 +76,18 @@ def check_actions(actions: np.ndarray, config: SimConfig) -> None:
             )
 
 
-_FORWARD_SIM: dict = {}
+_KEPT_SIMS: dict = {}  # requires_grad -> (key, DoughSim)
 
 
-def forward_sim(config: SimConfig) -> DoughSim:
-    """One forward-only, single-environment DoughSim for `config`, kept for the next call with the same
-    configuration: building one compiles or loads all its kernels (about 3.5 s from the cache here), which
-    back-to-back rollouts would pay each time. Each reset() starts a new scene; the last configuration's is kept."""
-    if config not in _FORWARD_SIM:
-        _FORWARD_SIM.clear()
-        _FORWARD_SIM[config] = DoughSim(config, 1)
-    return _FORWARD_SIM[config]
+def kept_sim(config: SimConfig, requires_grad: bool = False, horizon: int = HORIZON) -> DoughSim:
+    """One single-environment DoughSim for `config`, kept for the next call with the same arguments: building one
+    compiles or loads all its kernels (a forward one about 3.5 s from the cache here, a differentiable one minutes
+    when not cached), which back-to-back rollouts would pay each time. One is kept of each kind (forward-only,
+    differentiable), the last configuration's; each reset() starts a new scene."""
+    key = (config, horizon if requires_grad else None)
+    if _KEPT_SIMS.get(requires_grad, (None,))[0] != key:
+        _KEPT_SIMS[requires_grad] = (key, DoughSim(config, 1, requires_grad=requires_grad, horizon=horizon))
+    return _KEPT_SIMS[requires_grad][1]
 
 
 class DoughSim:

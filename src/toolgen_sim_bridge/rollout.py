@@ -15,7 +15,7 @@ import torch
 from toolgen_common import HORIZON
 from toolgen_common.geometry import normalized_chamfer_decrease, task_chamfer
 from toolgen_sim_bridge.config import SimConfig
-from toolgen_sim_bridge.env import DoughSim, forward_sim
+from toolgen_sim_bridge.env import DoughSim, kept_sim
 from toolgen_sim_bridge.library import in_random_frame, load_library_tool
 from toolgen_sim_bridge.mesh_import import ToolImportWarning, read_mesh
 from toolgen_sim_bridge.plan_execution import DEFAULT_STEPS_PER_WAYPOINT, PlanExecution, execute_plan, settle
@@ -161,7 +161,7 @@ def run_rollout(
         raise ValueError("give actions or a plan, not both")
     started = time.perf_counter()
     instance = sample_task(task, seed, config.n_particles, random_initial_pose=random_initial_pose)
-    sim = forward_sim(config)
+    sim = kept_sim(config)
     scripted = scripted_actions(instance, HORIZON, config.max_step_translation_m)
     execution = None
     if plan is not None:

@@ -19,7 +19,7 @@ import torch
 
 from toolgen_common.geometry import chamfer, nearest_sq_dist, quat_to_matrix
 from toolgen_sim_bridge.config import SimConfig, TrajOptConfig
-from toolgen_sim_bridge.env import DoughSim, Scene, clip_actions, forward_sim
+from toolgen_sim_bridge.env import Scene, clip_actions, kept_sim
 from toolgen_sim_bridge.motion import substep_poses
 from toolgen_sim_bridge.plan_execution import SETTLE_STEPS
 from toolgen_sim_bridge.tasks import TaskInstance
@@ -40,19 +40,8 @@ class TrajOptResult:
         return float(np.median(times)) if times else 0.0
 
 
-_SIMS: dict = {}
-
-
-def _differentiable_sim(config: SimConfig, horizon: int) -> DoughSim:
-    key = (config, horizon)
-    if key not in _SIMS:  # building one loads the reverse-mode kernels (minutes when not cached): keep it
-        _SIMS.clear()
-        _SIMS[key] = DoughSim(config, 1, requires_grad=True, horizon=horizon)
-    return _SIMS[key]
-
-
 def settled_particles(config: SimConfig, instance: TaskInstance) -> np.ndarray:
-    sim = forward_sim(config)
+    sim = kept_sim(config)
     sim.reset([Scene(instance.particles, instance.volume_m3, None, instance.reset_pose)], settle_steps=SETTLE_STEPS)
     return sim.particles()[0]
 
@@ -72,7 +61,7 @@ def optimise_actions(
     options = options or TrajOptConfig()
     horizon = len(initial_actions)
     soft = replace(config, contact_softness_per_m=options.softness_per_m)
-    sim = _differentiable_sim(soft, horizon)
+    sim = kept_sim(soft, requires_grad=True, horizon=horizon)
     scene = Scene(settled_particles(config, instance), instance.volume_m3, tool, instance.reset_pose)
     rng = np.random.default_rng(options.seed)
     dough_subset = torch.from_numpy(rng.choice(config.n_particles, options.loss_points, replace=False))
