@@ -32,11 +32,10 @@ DEMOS_PER_TASK ?= 200
 demos: setup
 	$(VENV)/bin/toolgen demos generate --per-task $(DEMOS_PER_TASK) --out datasets/demos --workers 2
 
-# The shipped ToolGen weights from that dataset in two stages (each resumable: rerun continues where it stopped).
+# The shipped ToolGen weights from that dataset (resumable: rerun continues where it stopped).
 train: setup
-	$(VENV)/bin/toolgen train --data datasets/demos --out runs/toolgen --config data/weights/toolgen_train.yaml --resume
-	$(VENV)/bin/toolgen train --data datasets/demos --out runs/toolgen_finetune --config data/weights/toolgen_finetune.yaml \
-		--init runs/toolgen/model.pt --resume --ship data/weights/toolgen.pt
+	$(VENV)/bin/toolgen train --data datasets/demos --out runs/toolgen --config data/weights/toolgen_train.yaml \
+		--resume --ship data/weights/toolgen.pt
 
 # The shipped baselines (BC-E2E, BC-Joint, BC-Latent) from the same dataset; resumable.
 train-baselines: setup

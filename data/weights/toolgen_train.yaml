@@ -1,6 +1,10 @@
-# Training configuration of the shipped weights (data/weights/toolgen.pt), stage 1 of `make train`.
-# Fields: toolgen_model/config.py (ModelConfig, TrainConfig); anything not named keeps its default.
-model: {}
+# Training configuration of the shipped weights (data/weights/toolgen.pt): `make train`, one stage from scratch on
+# the 200-per-task demos of `make demos` (720 training demos: 45 steps of 16 per epoch). Fields:
+# toolgen_model/config.py (ModelConfig, TrainConfig); anything not named keeps its default.
+model:
+  centre_modes: 3  # a Roll sheet near the dough's centre can be reached from either side (README, "Measured here")
 train:
-  epochs: 400
-  time_limit_min: 36.5  # the shipped run's stage 1 stopped here (epoch 281 of the 400-epoch cosine schedule)
+  epochs: 85
+  learning_rate: 0.001
+  min_learning_rate: 0.00001
+  time_limit_min: 88  # a safety stop: the issue allows 90 minutes on this CPU
