@@ -93,17 +93,9 @@ def kept_sim(config: SimConfig, requires_grad: bool = False, horizon: int = HORI
 class DoughSim:
     """Batched MPM environments. Forward-only by default; `requires_grad=True` keeps one env step's substep
     states and the state at every step's start, for `differentiable_rollout` (memory per environment about
-    particles x (2 x substeps + horizon) x 96 bytes: one step's frames with their gradients, the checkpoints).
-    `p2g_lanes`: threads per environment in the forward scatter (None: the CPU threads over the batch size)."""
+    particles x (2 x substeps + horizon) x 96 bytes: one step's frames with their gradients, the checkpoints)."""
 
-    def __init__(
-        self,
-        config: SimConfig,
-        batch_size: int = 1,
-        requires_grad: bool = False,
-        horizon: int = HORIZON,
-        p2g_lanes: int | None = None,
-    ):
+    def __init__(self, config: SimConfig, batch_size: int = 1, requires_grad: bool = False, horizon: int = HORIZON):
         if runtime.initialised_arch() is None:
             raise RuntimeError("Taichi is not initialised: call toolgen_sim_bridge.runtime.init_taichi(arch) first")
         from toolgen_sim_bridge.mpm import MPMSolver
@@ -113,11 +105,9 @@ class DoughSim:
         self.config, self.B, self.horizon, self.requires_grad = config, batch_size, horizon, requires_grad
         S = config.substeps_per_step
         if requires_grad:
-            self.solver = MPMSolver(
-                config, batch_size, S + 1, horizon * S + 1, True, n_checkpoints=horizon + 1, lanes=p2g_lanes
-            )
+            self.solver = MPMSolver(config, batch_size, S + 1, horizon * S + 1, True, n_checkpoints=horizon + 1)
         else:
-            self.solver = MPMSolver(config, batch_size, 2, S + 1, False, lanes=p2g_lanes)
+            self.solver = MPMSolver(config, batch_size, 2, S + 1, False)
         self.scenes: tuple[Scene, ...] = ()
         self.frame = 0
         self.step_index = 0

@@ -15,8 +15,6 @@ collider velocity from the pose at this substep to the next), table friction at 
 Frames: world metres, z up, table at z = 0; the grid origin is (-L/2, -L/2, -(boundary - 0.5) dx).
 """
 
-import math
-
 import numpy as np
 import taichi as ti
 
@@ -24,8 +22,8 @@ from toolgen_sim_bridge.config import SimConfig
 
 JACOBI_SWEEPS = 4
 # Taichi's CPU range-for hands each thread at least 512 consecutive iterations, so a loop over a few environments
-# would run on one thread: loops with one task per environment (or lane) run over CPU_SPREAD indices per task and
-# act on every CPU_SPREAD-th, which puts the tasks on different threads.
+# runs on one thread: the loops with one task per environment run over CPU_SPREAD indices per environment and act
+# on every CPU_SPREAD-th, which puts the environments on different threads.
 CPU_SPREAD = 512
 # Relative off-diagonal left by the warm-started SVD: F is rebuilt as closely as by four cold sweeps (~1e-6).
 WARM_SVD_TOLERANCE = 1e-7
@@ -146,7 +144,6 @@ class MPMSolver:
         n_pose_slots: int,
         requires_grad: bool,
         n_checkpoints: int = 0,
-        lanes: int | None = None,
     ):
         self.config = config
         self.B, self.N, self.n = batch_size, config.n_particles, config.grid_size
@@ -190,21 +187,7 @@ class MPMSolver:
         self.stats = ti.field(ti.f32, shape=(B, 2))  # max speed, non-finite count
         # The substep's grid cells: [box[d, 0], box[d, 1]) per axis d, over every environment.
         self.box = ti.field(ti.i32, shape=(3, 2))
-        # P2G lanes per environment: each lane scatters a share of the environment's particles into its own copy of
-        # the grid, so that B x lanes tasks keep every CPU thread busy. None: the fewest that divide evenly over the
-        # threads (1 where B is a multiple of them, 2 for B = 1 or 3 on two threads); 1 on a GPU and for
-        # differentiable solvers, whose reverse pass differentiates the one-grid scatter.
-        cfg = ti.lang.impl.current_cfg()
-        if lanes is None:
-            threads = cfg.cpu_max_num_threads
-            lanes = threads // math.gcd(B, threads) if cfg.arch == ti.cpu and not requires_grad else 1
-        if lanes < 1 or (lanes > 1 and requires_grad):
-            raise ValueError(f"lanes must be >= 1, and 1 for a differentiable solver; got {lanes}")
-        self.lanes = lanes
-        if self.lanes > 1:
-            self.lane_v_in = ti.field(vec, shape=(B * self.lanes, n, n, n))
-            self.lane_m = ti.field(ti.f32, shape=(B * self.lanes, n, n, n))
-        self.env_box = ti.Vector.field(3, ti.i32, shape=(B * self.lanes, 2))
+        self.env_box = ti.Vector.field(3, ti.i32, shape=(B, 2))
         if n_checkpoints:  # the state at the start of every env step of a differentiable rollout
             self.ckpt_x = ti.field(vec, shape=(B, n_checkpoints, N))
             self.ckpt_v = ti.field(vec, shape=(B, n_checkpoints, N))
@@ -241,34 +224,20 @@ class MPMSolver:
     @ti.kernel
     def clear_box(self):
         """clear_grid on the cells the last substep wrote (box): the grid is zero again everywhere."""
-        x0, x1, y0, y1, z0, z1 = (
-            self.box[0, 0],
-            self.box[0, 1],
-            self.box[1, 0],
-            self.box[1, 1],
-            self.box[2, 0],
-            self.box[2, 1],
-        )
-        for b, i, j, k in ti.ndrange(self.B, (x0, x1), (y0, y1), (z0, z1)):
-            self.grid_v_in[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
-            self.grid_m[b, i, j, k] = 0.0
-            self.grid_v_out[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
+        for b, i, j in ti.ndrange(self.B, (self.box[0, 0], self.box[0, 1]), (self.box[1, 0], self.box[1, 1])):
+            for k in range(self.box[2, 0], self.box[2, 1]):
+                self.grid_v_in[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
+                self.grid_m[b, i, j, k] = 0.0
+                self.grid_v_out[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
 
     @ti.kernel
     def clear_box_grad(self):
         """Zero the grid's gradients on this substep's cells (box): its reverse pass reads no others."""
-        x0, x1, y0, y1, z0, z1 = (
-            self.box[0, 0],
-            self.box[0, 1],
-            self.box[1, 0],
-            self.box[1, 1],
-            self.box[2, 0],
-            self.box[2, 1],
-        )
-        for b, i, j, k in ti.ndrange(self.B, (x0, x1), (y0, y1), (z0, z1)):
-            self.grid_v_in.grad[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
-            self.grid_m.grad[b, i, j, k] = 0.0
-            self.grid_v_out.grad[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
+        for b, i, j in ti.ndrange(self.B, (self.box[0, 0], self.box[0, 1]), (self.box[1, 0], self.box[1, 1])):
+            for k in range(self.box[2, 0], self.box[2, 1]):
+                self.grid_v_in.grad[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
+                self.grid_m.grad[b, i, j, k] = 0.0
+                self.grid_v_out.grad[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
 
     @ti.kernel
     def save_checkpoint(self, f: ti.i32, c: ti.i32):
@@ -350,11 +319,9 @@ class MPMSolver:
             self.F_trial.grad[b, p] += u_term + v_term + U @ gS @ Vt
 
     @ti.func
-    def return_map(self, b, U, sig, V, C, F_trial):
+    def return_map(self, b, U, sig, V, C):
         """Plasticity and stress of one particle from the SVD of its trial deformation: the projected deformation
-        F and the affine momentum matrix to scatter. Forward-only solvers keep F_trial itself where the return
-        mapping leaves it (elastic, no singular value clamped): U diag(sig) V^T rebuilds it to ~1e-6, so the
-        exponentials are skipped there; reverse mode differentiates the one branch-free form."""
+        F and the affine momentum matrix to scatter."""
         mu, lam, yield_stress, dt = self.params[0], self.params[1], self.params[2], self.params[3]
         p_vol = self.p_vol[b]
         p_mass = p_vol * self.density
@@ -362,30 +329,22 @@ class MPMSolver:
         eps_dev = eps - eps.sum() / 3.0
         dev_norm = ti.sqrt(eps_dev.dot(eps_dev) + 1e-20)
         excess = ti.max(dev_norm - yield_stress / (2.0 * mu), 0.0)  # von Mises: project onto the yield surface
-        F_new = F_trial
-        J = sig[0] * sig[1] * sig[2]
-        if ti.static(self.requires_grad):
-            F_new, J = self.projected(U, V, eps - excess / dev_norm * eps_dev)
-        else:
-            if excess > 0 or sig.min() < 0.05:
-                F_new, J = self.projected(U, V, eps - excess / dev_norm * eps_dev)
+        eps_new = eps - excess / dev_norm * eps_dev
+        sig_new = ti.Matrix(
+            [[ti.exp(eps_new[0]), 0.0, 0.0], [0.0, ti.exp(eps_new[1]), 0.0], [0.0, 0.0, ti.exp(eps_new[2])]]
+        )
+        F_new = U @ sig_new @ V.transpose()
+        J = ti.exp(eps_new.sum())
         kirchhoff = 2.0 * mu * (F_new - U @ V.transpose()) @ F_new.transpose()
         kirchhoff += ti.Matrix.identity(ti.f32, 3) * lam * J * (J - 1)
         scale = -dt * p_vol * 4.0 * self.inv_dx * self.inv_dx
         return F_new, scale * kirchhoff + p_mass * C
 
-    @ti.func
-    def projected(self, U, V, eps):
-        """F = U exp(diag(eps)) V^T and its determinant, for the returned Hencky strain eps."""
-        sig = ti.Matrix([[ti.exp(eps[0]), 0.0, 0.0], [0.0, ti.exp(eps[1]), 0.0], [0.0, 0.0, ti.exp(eps[2])]])
-        return U @ sig @ V.transpose(), ti.exp(eps.sum())
-
     @ti.kernel
     def stress(self, f_in: ti.i32, f_out: ti.i32):
         """Plasticity and stress of every particle: F[f_out] and the affine momentum matrix to scatter."""
         for b, p in ti.ndrange(self.B, self.N):
-            U, sig, V, C = self.U[b, p], self.sig[b, p], self.V[b, p], self.C[b, f_in, p]
-            F_new, affine = self.return_map(b, U, sig, V, C, self.F_trial[b, p])
+            F_new, affine = self.return_map(b, self.U[b, p], self.sig[b, p], self.V[b, p], self.C[b, f_in, p])
             self.F[b, f_out, p] = F_new
             self.affine[b, p] = affine
 
@@ -402,7 +361,7 @@ class MPMSolver:
                 self.V_warm[b, p] = V
             else:
                 U, sig, V = self.factorise(F_trial)
-            F_new, affine = self.return_map(b, U, sig, V, C, F_trial)
+            F_new, affine = self.return_map(b, U, sig, V, C)
             self.F[b, f_out, p] = F_new
             self.affine[b, p] = affine
 
@@ -429,65 +388,27 @@ class MPMSolver:
                 self.grid_v_in[b, base + offset] += weight * (momentum + affine @ dpos)
                 self.grid_m[b, base + offset] += weight * p_mass
 
-    @ti.func
-    def scatter(self, grid_v: ti.template(), grid_m: ti.template(), g, b, p_lo, p_hi, f_in, origin):
-        """Plain-store scatter of environment b's particles [p_lo, p_hi) into grid g of grid_v and grid_m; returns
-        the cells written, [lo, hi) per axis."""
-        lo, hi = ti.Vector([self.n, self.n, self.n]), ti.Vector([0, 0, 0])
-        for p in range(p_lo, p_hi):
-            base, fx, w, p_mass, momentum, affine = self.p2g_particle(b, p, f_in, origin)
-            lo, hi = ti.min(lo, base), ti.max(hi, base + 3)
-            for i, j, k in ti.static(ti.ndrange(3, 3, 3)):
-                offset = ti.Vector([i, j, k])
-                weight = w[i][0] * w[j][1] * w[k][2]
-                dpos = (ti.cast(offset, ti.f32) - fx) * self.dx
-                node = base + offset
-                grid_v[g, node] = grid_v[g, node] + weight * (momentum + affine @ dpos)
-                grid_m[g, node] = grid_m[g, node] + weight * p_mass
-        return lo, hi
-
     @ti.kernel
     def p2g_by_env(self, f_in: ti.i32):
-        """The same scatter with plain stores (no atomics): several times faster on a CPU, where float atomics
-        are compare-and-swap loops. One thread per environment and lane: with one lane it writes the grid
-        itself, with several each lane scatters its share of the particles into its own grid (merge_lanes sums
-        them). Records each thread's cells."""
+        """The same scatter, one thread per environment and plain stores (no atomics): several times
+        faster on a CPU, where float atomics are compare-and-swap loops. Records each environment's cells."""
         origin = ti.Vector([self.origin[0], self.origin[1], self.origin[2]])
-        L = ti.static(self.lanes)
-        for spread in range(self.B * L * CPU_SPREAD):
+        for spread in range(self.B * CPU_SPREAD):
             if spread % CPU_SPREAD:
                 continue
-            t = spread // CPU_SPREAD
-            b, lane = t // L, t % L
+            b = spread // CPU_SPREAD
             lo, hi = ti.Vector([self.n, self.n, self.n]), ti.Vector([0, 0, 0])
-            if ti.static(L == 1):
-                lo, hi = self.scatter(self.grid_v_in, self.grid_m, b, b, 0, self.N, f_in, origin)
-            else:
-                p_lo, p_hi = lane * self.N // L, (lane + 1) * self.N // L
-                lo, hi = self.scatter(self.lane_v_in, self.lane_m, t, b, p_lo, p_hi, f_in, origin)
-            self.env_box[t, 0], self.env_box[t, 1] = lo, hi
-
-    @ti.kernel
-    def merge_lanes(self):
-        """The grid on the box = the sum of the lanes' grids, which are zeroed as they are read."""
-        L = ti.static(self.lanes)
-        x0, x1, y0, y1, z0, z1 = (
-            self.box[0, 0],
-            self.box[0, 1],
-            self.box[1, 0],
-            self.box[1, 1],
-            self.box[2, 0],
-            self.box[2, 1],
-        )
-        for b, i, j, k in ti.ndrange(self.B, (x0, x1), (y0, y1), (z0, z1)):
-            v, m = ti.Vector.zero(ti.f32, 3), 0.0
-            for lane in ti.static(range(L)):
-                v += self.lane_v_in[b * L + lane, i, j, k]
-                m += self.lane_m[b * L + lane, i, j, k]
-                self.lane_v_in[b * L + lane, i, j, k] = ti.Vector.zero(ti.f32, 3)
-                self.lane_m[b * L + lane, i, j, k] = 0.0
-            self.grid_v_in[b, i, j, k] = v
-            self.grid_m[b, i, j, k] = m
+            for p in range(self.N):
+                base, fx, w, p_mass, momentum, affine = self.p2g_particle(b, p, f_in, origin)
+                lo, hi = ti.min(lo, base), ti.max(hi, base + 3)
+                for i, j, k in ti.static(ti.ndrange(3, 3, 3)):
+                    offset = ti.Vector([i, j, k])
+                    weight = w[i][0] * w[j][1] * w[k][2]
+                    dpos = (ti.cast(offset, ti.f32) - fx) * self.dx
+                    node = base + offset
+                    self.grid_v_in[b, node] = self.grid_v_in[b, node] + weight * (momentum + affine @ dpos)
+                    self.grid_m[b, node] = self.grid_m[b, node] + weight * p_mass
+            self.env_box[b, 0], self.env_box[b, 1] = lo, hi
 
     @ti.func
     def sdf_lookup(self, b, local):
@@ -573,24 +494,17 @@ class MPMSolver:
         for d in ti.static(range(3)):
             self.box[d, 0], self.box[d, 1] = self.n, 0
         ti.loop_config(serialize=True)  # B is small; a parallel loop would race on box
-        for t in range(self.B * self.lanes):
+        for b in range(self.B):
             for d in ti.static(range(3)):
-                self.box[d, 0] = ti.min(self.box[d, 0], self.env_box[t, 0][d])
-                self.box[d, 1] = ti.max(self.box[d, 1], self.env_box[t, 1][d])
+                self.box[d, 0] = ti.min(self.box[d, 0], self.env_box[b, 0][d])
+                self.box[d, 1] = ti.max(self.box[d, 1], self.env_box[b, 1][d])
 
     @ti.kernel
     def grid_op_box(self, slot: ti.i32):
         """grid_op on the cells in box (the grid is zero elsewhere); differentiable."""
-        x0, x1, y0, y1, z0, z1 = (
-            self.box[0, 0],
-            self.box[0, 1],
-            self.box[1, 0],
-            self.box[1, 1],
-            self.box[2, 0],
-            self.box[2, 1],
-        )
-        for b, i, j, k in ti.ndrange(self.B, (x0, x1), (y0, y1), (z0, z1)):
-            self.grid_node(b, i, j, k, slot)
+        for b, i, j in ti.ndrange(self.B, (self.box[0, 0], self.box[0, 1]), (self.box[1, 0], self.box[1, 1])):
+            for k in range(self.box[2, 0], self.box[2, 1]):
+                self.grid_node(b, i, j, k, slot)
 
     @ti.kernel
     def g2p(self, f_in: ti.i32, f_out: ti.i32):
@@ -683,16 +597,10 @@ class MPMSolver:
     def substep(self, f_in: int, f_out: int, slot: int) -> None:
         self.clear_box()
         self.particle_update(f_in, f_out)
-        self.scatter_particles(f_in)
-        self.grid_op_box(slot)
-        self.g2p(f_in, f_out)
-
-    def scatter_particles(self, f_in: int) -> None:
-        """P2G of frame f_in (after particle_update or stress): grid_v_in and grid_m on the box, which it sets."""
         self.p2g_by_env(f_in)
         self.update_box()
-        if self.lanes > 1:
-            self.merge_lanes()
+        self.grid_op_box(slot)
+        self.g2p(f_in, f_out)
 
     def substep_grad(self, f_in: int, f_out: int, slot: int) -> None:
         """Reverse of `substep` (frames f_in and f_out hold its forward values): recompute its scratch fields
@@ -701,7 +609,8 @@ class MPMSolver:
         self.trial_strain(f_in)
         self.svd()
         self.stress(f_in, f_out)
-        self.scatter_particles(f_in)
+        self.p2g_by_env(f_in)
+        self.update_box()
         self.grid_op_box(slot)
         self.clear_box_grad()
         for scratch in (self.F_trial, self.U, self.sig, self.V, self.affine):

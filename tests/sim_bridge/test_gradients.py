@@ -112,7 +112,8 @@ def test_the_written_out_g2p_adjoint_equals_taichis():
     s, f = sim.solver, 4
     s.clear_box()
     s.particle_update(f, f + 1)
-    s.scatter_particles(f)
+    s.p2g_by_env(f)
+    s.update_box()
     s.grid_op_box(f)
     assert np.abs(s.grid_v_out.to_numpy()).max() > 0.01  # the grid moves
     seeds = {field: rng.normal(size=field.grad.to_numpy().shape).astype(np.float32) for field in (s.x, s.v, s.C)}

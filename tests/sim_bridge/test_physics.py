@@ -80,21 +80,6 @@ def test_same_seed_same_rollout_and_batched_equals_single(DoughSim):
     assert not np.array_equal(singles[0], singles[1])
 
 
-def test_a_scatter_split_over_lanes_equals_the_one_lane_scatter(DoughSim):
-    """P2G lanes (each a share of the particles into its own grid, then summed) change only the order of the sums."""
-    actions = scripted_actions(roll_scene(0)[1])[:6]
-    frames = []
-    for lanes in (1, 3):
-        sim = DoughSim(CONFIG, 1, p2g_lanes=lanes)
-        assert sim.solver.lanes == lanes
-        sim.reset([roll_scene(0)[0]])
-        frames.append(sim.rollout(actions[None])[0])
-    assert np.abs(frames[0] - frames[1]).max() < 1e-5  # metres
-    assert np.abs(frames[0][-1] - frames[0][0]).max() > 1e-3  # the pin moved the dough
-    with pytest.raises(ValueError, match="lanes"):
-        DoughSim(CONFIG, 1, requires_grad=True, horizon=1, p2g_lanes=2)
-
-
 def test_paper_profile_steps_on_the_cpu(DoughSim):
     """The GPU profile's shapes (128^3 grid, 30k particles, 39 substeps) are valid kernels on the CPU too."""
     from toolgen_sim_bridge.env import Scene
@@ -280,7 +265,7 @@ def test_the_forward_substep_on_the_particles_cells_equals_the_whole_grid_subste
     s.V_warm.from_numpy(warm_start)
     s.clear_grid()
     s.particle_update(f, 1 - f)
-    s.scatter_particles(f)
+    s.p2g_by_env(f)
     s.grid_op(0)
     s.g2p(f, 1 - f)
     whole = [field.to_numpy()[:, 1 - f] for field in state]
