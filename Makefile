@@ -32,10 +32,12 @@ DEMOS_PER_TASK ?= 200
 demos: setup
 	$(VENV)/bin/toolgen demos generate --per-task $(DEMOS_PER_TASK) --out datasets/demos --workers 2
 
-# The shipped ToolGen weights from that dataset (resumable: rerun continues where it stopped).
+# Candidate ToolGen weights from that dataset (resumable: rerun continues where it stopped), shipped beside the
+# default ones, not over them: promote them (git mv onto data/weights/toolgen.pt) only where the acceptance eval in
+# their model card beats the shipped weights on the same goals.
 train: setup
 	$(VENV)/bin/toolgen train --data datasets/demos --out runs/toolgen --config data/weights/toolgen_train.yaml \
-		--resume --ship data/weights/toolgen.pt
+		--resume --ship data/weights/candidate/toolgen.pt
 
 # The shipped baselines (BC-E2E, BC-Joint, BC-Latent) from the same dataset; resumable.
 train-baselines: setup
