@@ -104,6 +104,13 @@ class TrainConfig(_DictConfig):
     cloud_noise_m: float = 0.001  # Gaussian jitter of every observed point
     max_partial_view: float = 0.2  # up to this share of a cloud removed on one side (a partial view)
     reset_noise_m: float = 0.002  # jitter of G_path's reset-cloud input (it sees generated clouds at test)
+    # G_path's reset input placed off the demo's by a random rigid error (per-axis std of its translation and
+    # rotation vector), its targets taking the tool back onto the demo's poses within `recovery_steps`: the
+    # reset the planner aligns is a few mm and degrees off, and flows learnt only from the true reset repeat
+    # the demo's motion from there (a rolling pin stays that much too high). 0 and 0: the true reset only.
+    reset_error_m: float = 0.005
+    reset_error_rad: float = 0.05
+    recovery_steps: int = 8
 
     def __post_init__(self):
         check_range("epochs", self.epochs, 1, 1000000, integer=True)
@@ -117,6 +124,7 @@ class TrainConfig(_DictConfig):
         check_range("checkpoint_every", self.checkpoint_every, 1, integer=True)
         check_range("time_limit_min", self.time_limit_min, 0.0)
         weights = ("score_weight", "centre_weight", "path_weight", "svd_consistency_weight")
-        for name in (*weights, "cloud_noise_m", "reset_noise_m"):
+        for name in (*weights, "cloud_noise_m", "reset_noise_m", "reset_error_m", "reset_error_rad"):
             check_range(name, getattr(self, name), 0.0)
+        check_range("recovery_steps", self.recovery_steps, 1, 1000000, integer=True)
         check_range("max_partial_view", self.max_partial_view, 0.0, 0.9)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch.nn import functional as F
 
-from toolgen_common.geometry import chamfer
+from toolgen_common.geometry import axis_angle_to_matrix, chamfer
 from toolgen_model.config import TrainConfig
 from toolgen_model.data import Batch
 from toolgen_model.networks import ToolGenNet
@@ -60,12 +60,29 @@ def centre_loss(net: ToolGenNet, condition: torch.Tensor, truth: torch.Tensor) -
     return (share * squared).sum(1).mean() + MODE_WEIGHT * F.cross_entropy(logits, winner), nearest
 
 
+def off_reset(reset: torch.Tensor, flows: torch.Tensor, radius: torch.Tensor, train: TrainConfig,
+              g: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+    """The reset cloud (B, N, 3) moved by a random rigid error (TrainConfig.reset_error_m, reset_error_rad) and
+    cumulative flows (B, H, N, 3) from there that shrink the error linearly to nothing at step recovery_steps: step
+    t's cloud is the demo's, turned about its centroid by (1 - t / recovery_steps) of the rotation error and shifted
+    by as much of the translation error. Every step stays a rigid motion of the reset cloud; model frame."""
+    if train.reset_error_m == 0 and train.reset_error_rad == 0:
+        return reset, flows
+    B, H = flows.shape[:2]
+    steps = torch.cat([reset[:, None], reset[:, None] + flows], 1)
+    share = (1 - torch.arange(H + 1, dtype=reset.dtype) / train.recovery_steps).clamp_min(0)[None, :, None]
+    rotation = axis_angle_to_matrix(share * train.reset_error_rad * torch.randn(B, 1, 3, generator=g))
+    shift = share * (train.reset_error_m * torch.randn(B, 1, 3, generator=g) / radius.view(B, 1, 1))
+    centroid = steps.mean(2, keepdim=True)
+    moved = (steps - centroid) @ rotation.transpose(-1, -2) + centroid + shift[:, :, None]
+    return moved[:, 0], moved[:, 1:] - moved[:, :1]
+
+
 def path_loss(net: ToolGenNet, batch: Batch, train: TrainConfig, g: torch.Generator) -> torch.Tensor:
-    reset_in = batch.reset + (train.reset_noise_m * torch.randn(batch.reset.shape, generator=g)) / batch.radius.view(
-        -1, 1, 1
-    )
+    reset, flows = off_reset(batch.reset, batch.flows, batch.radius, train, g)
+    reset_in = reset + (train.reset_noise_m * torch.randn(reset.shape, generator=g)) / batch.radius.view(-1, 1, 1)
     predicted = net.path_flows(batch.dough, reset_in, batch.goal) * PATH_SCALE
-    truth = batch.flows * PATH_SCALE
+    truth = flows * PATH_SCALE
     rigid = apply_motions(flows_to_motions(reset_in, predicted / PATH_SCALE), reset_in) - reset_in[:, None]
     rigid = rigid * PATH_SCALE
     return (

@@ -63,3 +63,31 @@ def test_resample_handles_small_and_huge_clouds():
     big = rng.normal(size=(200_000, 3))
     out = resample(big, 512, rng)
     assert out.shape == (512, 3) and len(np.unique(out, axis=0)) == 512
+
+
+def test_an_off_reset_is_a_rigid_error_that_the_flows_take_back_to_the_demo_by_recovery_steps():
+    from toolgen_common.geometry import axis_angle_to_matrix
+    from toolgen_model.config import TrainConfig
+    from toolgen_model.losses import off_reset
+
+    g = torch.Generator().manual_seed(0)
+    B, H, N = 3, 12, 64
+    reset = torch.randn(B, N, 3, generator=g) * 0.2
+    turns = axis_angle_to_matrix(torch.linspace(0, 0.6, H)[None, :, None] * torch.tensor([0.0, 0.3, 1.0]))
+    demo = (reset[:, None] @ turns.transpose(-1, -2)) + torch.linspace(0, 0.5, H)[None, :, None, None]
+    flows = demo - reset[:, None]
+    radius = torch.full((B,), 0.1)
+    train = TrainConfig(reset_error_m=0.005, reset_error_rad=0.05, recovery_steps=4)
+    moved, moved_flows = off_reset(reset, flows, radius, train, g)
+    offset = (moved.mean(1) - reset.mean(1)).norm(dim=-1) * radius
+    assert (offset > 1e-4).all() and (offset < 0.05).all()  # metres: a few mm off
+    # each step's cloud is a rigid motion of the reset cloud: pairwise distances are kept
+    steps = moved[:, None] + moved_flows
+    exact = "donot_use_mm_for_euclid_dist"
+    kept = torch.cdist(reset, reset, compute_mode=exact)[:, None].expand(B, H, N, N)
+    assert torch.allclose(torch.cdist(steps, steps, compute_mode=exact), kept, atol=1e-5)
+    # from step recovery_steps on, the tool is where the demo put it; before, it is not yet
+    assert torch.allclose(steps[:, 3:], demo[:, 3:], atol=1e-6)  # flows[:, t - 1] is step t
+    assert not torch.allclose(steps[:, 1], demo[:, 1], atol=1e-4)
+    unchanged = off_reset(reset, flows, radius, TrainConfig(reset_error_m=0.0, reset_error_rad=0.0), g)
+    assert unchanged[0] is reset and unchanged[1] is flows
