@@ -33,8 +33,9 @@ demos: setup
 	$(VENV)/bin/toolgen demos generate --per-task $(DEMOS_PER_TASK) --out datasets/demos --workers 2
 
 # Candidate ToolGen weights from that dataset (resumable: rerun continues where it stopped), shipped beside the
-# default ones, not over them: promote them (git mv onto data/weights/toolgen.pt) only where the acceptance eval in
-# their model card beats the shipped weights on the same goals.
+# default ones, not over them: promote them (git mv onto data/weights/toolgen.pt) only where `toolgen eval --methods
+# toolgen --settings random-pose --goals-per-tool 5 --weights data/weights/candidate/toolgen.pt` beats the shipped
+# weights on the same goals (README, the `toolgen train` row).
 train: setup
 	$(VENV)/bin/toolgen train --data datasets/demos --out runs/toolgen --config data/weights/toolgen_train.yaml \
 		--resume --ship data/weights/candidate/toolgen.pt
