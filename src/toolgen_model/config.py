@@ -78,6 +78,7 @@ class BaselineConfig(_DictConfig):
 
 
 NETWORKS = ("toolgen", "baselines")  # what a checkpoint holds: ToolGenNet (ModelConfig) or BaselineNet
+PARTS = ("score", "reset", "path")  # ToolGenNet's three networks: D_score, G_reset, G_path
 
 
 @dataclass(frozen=True)
@@ -111,8 +112,17 @@ class TrainConfig(_DictConfig):
     reset_error_m: float = 0.005
     reset_error_rad: float = 0.05
     recovery_steps: int = 8
+    # the ToolGen networks this run trains (PARTS); the others keep their weights (from --init) and cost nothing:
+    # ("path",) fine-tunes G_path alone, so that D_score and G_reset stay exactly the shipped ones
+    trained_parts: tuple[str, ...] = PARTS
 
     def __post_init__(self):
+        object.__setattr__(self, "trained_parts", tuple(self.trained_parts))  # a YAML or JSON list
+        if not self.trained_parts or len(set(self.trained_parts)) != len(self.trained_parts):
+            raise ConfigError(f"trained_parts must name each of {PARTS} at most once and one at least, "
+                              f"got {list(self.trained_parts)}")  # fmt: skip
+        for part in self.trained_parts:
+            check_choice("trained_parts", part, PARTS)
         check_range("epochs", self.epochs, 1, 1000000, integer=True)
         check_range("batch_size", self.batch_size, 1, 4096, integer=True)
         check_range("learning_rate", self.learning_rate, 0.0, 1.0, low_inclusive=False)

@@ -15,29 +15,32 @@ PATH_SCALE = 10.0  # flows are ~0.1 model units per step; losses on 10x flows ke
 
 
 def losses(net: ToolGenNet, batch: Batch, train: TrainConfig, g: torch.Generator) -> dict[str, torch.Tensor]:
-    """{'reset', 'centre', 'score', 'path', 'total'}: flow matching of G_reset, its centroid regression, BCE of
-    D_score over every training tool
-    (the demo's positive, the others negative), G_path's flow MSE plus TFN's SVD terms."""
-    B, T = batch.candidates.shape[:2]
-    scene = net.encode_scene(batch.dough, batch.goal)
-    tools = net.encode_tool(batch.candidates.flatten(0, 1)).view(B, T, -1)
-    own = tools[torch.arange(B), batch.positive]
-
-    logits = net.score_logits(scene[:, None].expand(-1, T, -1).flatten(0, 1), tools.flatten(0, 1)).view(B, T)
-    target = F.one_hot(batch.positive, T).float()
-    score = F.binary_cross_entropy_with_logits(logits, target)
-
-    condition = net.reset_condition(scene, own)
-    x1 = batch.reset
-    centre, nearest = centre_loss(net, condition, x1.mean(1))
-    x0 = net.reset_source(batch.source, condition, g, centre=nearest)
-    t = torch.rand(B, generator=g)
-    xt = (1 - t[:, None, None]) * x0 + t[:, None, None] * x1
-    reset = F.mse_loss(net.reset_velocity(xt, t, condition), x1 - x0)
-
-    path = path_loss(net, batch, train, g)
-    total = reset + train.centre_weight * centre + train.score_weight * score + train.path_weight * path
-    return {"reset": reset, "centre": centre, "score": score, "path": path, "total": total}
+    """{'reset', 'centre', 'score', 'path', 'total'} (those of train.trained_parts): flow matching of G_reset, its
+    centroid regression, BCE of D_score over every training tool (the demo's positive, the others negative),
+    G_path's flow MSE plus TFN's SVD terms."""
+    parts = train.trained_parts
+    terms = {}
+    if "score" in parts or "reset" in parts:
+        B, T = batch.candidates.shape[:2]
+        scene = net.encode_scene(batch.dough, batch.goal)
+        tools = net.encode_tool(batch.candidates.flatten(0, 1)).view(B, T, -1)
+    if "score" in parts:
+        logits = net.score_logits(scene[:, None].expand(-1, T, -1).flatten(0, 1), tools.flatten(0, 1)).view(B, T)
+        target = F.one_hot(batch.positive, T).float()
+        terms["score"] = F.binary_cross_entropy_with_logits(logits, target)
+    if "reset" in parts:
+        condition = net.reset_condition(scene, tools[torch.arange(B), batch.positive])
+        x1 = batch.reset
+        terms["centre"], nearest = centre_loss(net, condition, x1.mean(1))
+        x0 = net.reset_source(batch.source, condition, g, centre=nearest)
+        t = torch.rand(B, generator=g)
+        xt = (1 - t[:, None, None]) * x0 + t[:, None, None] * x1
+        terms["reset"] = F.mse_loss(net.reset_velocity(xt, t, condition), x1 - x0)
+    if "path" in parts:
+        terms["path"] = path_loss(net, batch, train, g)
+    weights = {"reset": 1.0, "centre": train.centre_weight, "score": train.score_weight, "path": train.path_weight}
+    terms["total"] = sum(weights[k] * v for k, v in terms.items())
+    return terms
 
 
 WTA_RELAXATION = 0.05  # share of the candidate loss spread over the losing candidates (none is left untrained)

@@ -25,6 +25,12 @@ from toolgen_model.scene import labels
 
 TIME_FREQUENCIES = 8
 MOMENTS = 15  # scene_moments: goal - dough centroid (3), second moments of the goal and of their difference (6 + 6)
+# the modules of each part (config.PARTS); D_score and G_reset share the scene and tool encoders
+PART_MODULES = {
+    "score": ("scene_encoder", "tool_encoder", "score_head"),
+    "reset": ("scene_encoder", "tool_encoder", "condition", "velocity", "reset_centre"),
+    "path": ("path_encoder", "path_head"),
+}
 
 
 def scene_moments(dough: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
@@ -84,6 +90,13 @@ class ToolGenNet(nn.Module):
                                 last_activation=False)  # fmt: skip
         self.path_encoder = PointNet2Segmentation(3, config.path_width)
         self.path_head = mlp([config.path_width, config.path_width, 3 * config.horizon], last_activation=False)
+
+    def train_only(self, parts) -> list[nn.Parameter]:
+        """Gradients for the modules of `parts` (PART_MODULES) alone; returns their parameters."""
+        names = {name for part in parts for name in PART_MODULES[part]}
+        for name, module in self.named_children():
+            module.requires_grad_(name in names)
+        return [p for p in self.parameters() if p.requires_grad]
 
     # ---------------------------------------------------------------- encoders
     def encode_scene(self, dough: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:

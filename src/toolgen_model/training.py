@@ -20,9 +20,10 @@ from pathlib import Path
 import torch
 
 from toolgen_common.dataset import load_dataset, load_manifest
+from toolgen_common.validation import ConfigError
 from toolgen_model.baselines import BaselineNet, baseline_losses, baseline_metrics, figure_of_merit, make_baseline_batch
 from toolgen_model.checkpoint import CheckpointError, read_checkpoint, save_model
-from toolgen_model.config import BaselineConfig, ModelConfig, TrainConfig
+from toolgen_model.config import PARTS, BaselineConfig, ModelConfig, TrainConfig
 from toolgen_model.data import DemoTensors, demo_tensors, make_batch
 from toolgen_model.losses import losses, validation_metrics
 from toolgen_model.networks import ToolGenNet
@@ -171,8 +172,14 @@ def train(
 
     torch.manual_seed(train_config.seed)
     net = family.net(model_config)
-    optimiser = torch.optim.AdamW(net.parameters(), lr=train_config.learning_rate,
-                                  weight_decay=train_config.weight_decay)  # fmt: skip
+    if network == "toolgen":
+        parameters = net.train_only(train_config.trained_parts)
+    elif set(train_config.trained_parts) != set(PARTS):
+        raise ConfigError(f"trained_parts names ToolGen's networks; the baselines train whole, got "
+                          f"{list(train_config.trained_parts)}")  # fmt: skip
+    else:
+        parameters = list(net.parameters())
+    optimiser = torch.optim.AdamW(parameters, lr=train_config.learning_rate, weight_decay=train_config.weight_decay)
     g = torch.Generator().manual_seed(train_config.seed)
     history: list[dict] = []
     best: dict | None = None
@@ -233,7 +240,7 @@ def train(
             terms = family.losses(net, batch, train_config, g)
             optimiser.zero_grad(set_to_none=True)
             terms["total"].backward()
-            torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+            torch.nn.utils.clip_grad_norm_(parameters, 1.0)
             optimiser.step()
             for key, value in terms.items():
                 sums[key] = sums.get(key, 0.0) + float(value.detach())

@@ -5,6 +5,7 @@ import json
 import pytest
 import torch
 
+from toolgen_common.validation import ConfigError
 from toolgen_model.checkpoint import CheckpointError, load_model, save_model
 from toolgen_model.config import ModelConfig, TrainConfig
 from toolgen_model.model_card import ship
@@ -135,3 +136,18 @@ def test_a_checkpoint_written_before_centre_modes_existed_loads_and_starts_a_fin
     with pytest.raises(CheckpointError, match="model config differs"):
         train(tiny_dataset, tmp_path / "wide", ModelConfig(**{**three.to_dict(), "path_width": 40}), frozen,
               init=tmp_path / "m.pt")  # fmt: skip
+
+
+def test_a_path_only_fine_tune_trains_g_path_and_leaves_d_score_and_g_reset_bit_for_bit(tiny_dataset, tmp_path):
+    save_model(tmp_path / "m.pt", ToolGenNet(TINY), {"note": "start"})
+    start, _ = load_model(tmp_path / "m.pt")
+    config = TrainConfig(epochs=4, batch_size=6, learning_rate=3e-3, validate_every=2, trained_parts=["path"])
+    run = train(tiny_dataset, tmp_path / "path", TINY, config, init=tmp_path / "m.pt")
+    assert run.history[-1]["path"] < run.history[0]["path"]
+    assert {"score", "reset", "centre"}.isdisjoint(run.history[-1])  # not computed, so not trained
+    tuned, _ = load_model(tmp_path / "path" / "model.pt")
+    for name, value in start.state_dict().items():
+        changed = not torch.equal(tuned.state_dict()[name], value)
+        assert changed == name.startswith(("path_encoder.", "path_head.")), name
+    with pytest.raises(ConfigError, match="trained_parts"):
+        TrainConfig(trained_parts=["path", "planner"])
