@@ -87,16 +87,27 @@ def _provenance(metadata: dict, history: list[dict]) -> str:
   best validation at epoch {metadata.get("epoch")} (these weights).{_origin_line(metadata, seconds)}"""
 
 
+PART_NAMES = {"score": "D_score", "reset": "G_reset", "path": "G_path"}
+
+
 def _origin_line(metadata: dict, seconds: float) -> str:
     origin = metadata.get("initialised_from")
     if not origin:
         return ""
     before = origin["metadata"]
-    minutes = before.get("minutes", 0.0)
+    earlier, link = 0.0, origin  # the initial weights may be a fine-tune themselves: count the whole chain
+    while link:
+        earlier += link["metadata"].get("minutes", 0.0)
+        link = link["metadata"].get("initialised_from")
+    parts = metadata.get("train_config", {}).get("trained_parts", list(PART_NAMES))
+    kept = [PART_NAMES[p] for p in PART_NAMES if p not in parts]
+    trained = "" if not kept else (
+        f" This run trained {', '.join(PART_NAMES[p] for p in parts)} only; {', '.join(kept)} are those weights'."
+    )  # fmt: skip
     return (
         f"\n- Started from `{origin['path']}` ({before.get('epochs_done', before.get('epoch'))} epochs, "
-        f"{minutes:.1f} min, command `{before.get('command')}`): {minutes + seconds / 60:.1f} min of "
-        "training in all."
+        f"{before.get('minutes', 0.0):.1f} min, command `{before.get('command')}`): {earlier + seconds / 60:.1f} min "
+        f"of training in all.{trained}"
     )
 
 

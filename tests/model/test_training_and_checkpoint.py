@@ -1,6 +1,7 @@
 """A tiny training run lowers its losses and resumes; checkpoints round-trip and damaged ones are named."""
 
 import json
+import re
 
 import pytest
 import torch
@@ -139,7 +140,8 @@ def test_a_checkpoint_written_before_centre_modes_existed_loads_and_starts_a_fin
 
 
 def test_a_path_only_fine_tune_trains_g_path_and_leaves_d_score_and_g_reset_bit_for_bit(tiny_dataset, tmp_path):
-    save_model(tmp_path / "m.pt", ToolGenNet(TINY), {"note": "start"})
+    chain = {"minutes": 10.0, "initialised_from": {"path": "first.pt", "metadata": {"minutes": 5.0}}}
+    save_model(tmp_path / "m.pt", ToolGenNet(TINY), chain)  # itself a fine-tune of first.pt
     start, _ = load_model(tmp_path / "m.pt")
     config = TrainConfig(epochs=4, batch_size=6, learning_rate=3e-3, validate_every=2, trained_parts=["path"])
     run = train(tiny_dataset, tmp_path / "path", TINY, config, init=tmp_path / "m.pt")
@@ -149,5 +151,9 @@ def test_a_path_only_fine_tune_trains_g_path_and_leaves_d_score_and_g_reset_bit_
     for name, value in start.state_dict().items():
         changed = not torch.equal(tuned.state_dict()[name], value)
         assert changed == name.startswith(("path_encoder.", "path_head.")), name
+    card = ship(tmp_path / "path", tmp_path / "shipped" / "path.pt")[1].read_text()
+    assert "This run trained G_path only; D_score, G_reset are those weights'." in card
+    in_all = float(re.search(r"([0-9.]+) min of training in all", card).group(1))
+    assert 15.0 <= in_all <= 15.0 + run.minutes + 0.1  # both earlier runs and this one
     with pytest.raises(ConfigError, match="trained_parts"):
         TrainConfig(trained_parts=["path", "planner"])
