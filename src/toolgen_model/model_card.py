@@ -8,6 +8,12 @@ from pathlib import Path
 BASELINE_KEYS = ("bc_e2e", "bc_joint", "bc_latent")
 
 
+def _table_epochs(validated: list[dict]) -> list[dict]:
+    """About 12 validated epochs, evenly spaced, and the last one once."""
+    rows = validated[:: max(1, len(validated) // 12)]
+    return rows + validated[-1:] if validated and rows[-1] is not validated[-1] else rows
+
+
 def model_card(metadata: dict, model_config: dict, history: list[dict], network: str = "toolgen") -> str:
     if network == "baselines":
         return _baselines_card(metadata, model_config, history)
@@ -15,7 +21,7 @@ def model_card(metadata: dict, model_config: dict, history: list[dict], network:
     validated = [h for h in history if "reset_chamfer_mm" in h]
     rows = "\n".join(
         f"| {h['epoch']} | {h['reset_chamfer_mm']:.2f} | {h['path_chamfer_mm']:.2f} | {h['score_accuracy']:.3f} |"
-        for h in validated[:: max(1, len(validated) // 12)] + validated[-1:]
+        for h in _table_epochs(validated)
     )
     return f"""# ToolGen weights: G_reset, G_path and D_score in one checkpoint
 
@@ -47,7 +53,7 @@ def _baselines_card(metadata: dict, model_config: dict, history: list[dict]) -> 
         f"| {h['epoch']} | "
         + " | ".join(f"{h[f'{k}_reset_mm']:.1f} / {h[f'{k}_path_mm']:.1f}" for k in BASELINE_KEYS)
         + " |"
-        for h in validated[:: max(1, len(validated) // 12)] + validated[-1:]
+        for h in _table_epochs(validated)
     )
     best = ", ".join(
         f"{k.replace('_', '-').upper()} {validation.get(f'{k}_reset_mm', float('nan')):.1f} mm at the reset, "

@@ -153,6 +153,7 @@ def test_a_path_only_fine_tune_trains_g_path_and_leaves_d_score_and_g_reset_bit_
         assert changed == name.startswith(("path_encoder.", "path_head.")), name
     card = ship(tmp_path / "path", tmp_path / "shipped" / "path.pt")[1].read_text()
     assert "This run trained G_path only; D_score, G_reset are those weights'." in card
+    assert card.count("\n| 4 | ") == 1  # the last epoch, validated, is one row of the table
     in_all = float(re.search(r"([0-9.]+) min of training in all", card).group(1))
     assert 15.0 <= in_all <= 15.0 + run.minutes + 0.1  # both earlier runs and this one
     with pytest.raises(ConfigError, match="trained_parts"):
