@@ -10,8 +10,8 @@
    `/execute_tool_trajectory` with the grasp and the perceived dough frame;
 4. `/sim_bridge/get_score` gives the normalized Chamfer decrease and the commanded stream's worst ratios.
 
-The run folder gets summary.json (printed too), plan.json (the planner's answer), observation.npy, goal.npy
-and tool.npy (the request's clouds: `toolgen plan` replays it), episode.gif (the fused
+The run folder gets summary.json (printed too), plan.json (the planner's answer), observation.npy, goal.npy,
+tool.npy and tool_pose_hint.npy (the request: `toolgen plan` replays it), episode.gif (the fused
 dough and tool as perceived, in the dough frame, with the goal) and recording/ (rosbag2 MCAP of the run's
 topics: the fused clouds, poses, joint states and commands, /clock, the plan as a PoseArray; the raw camera
 clouds with `record_cameras`). `GraphSession` is one client node on the graph; `run_episode` runs one
@@ -532,8 +532,9 @@ def _run_stages(session: GraphSession, config: RunTaskConfig, out: Path, summary
     summary["perception"] = p = perceived["report"]
     log(f"[run-task] perceived: dough {p['dough_points']} points, tool {p['tool_points']} points from "
         f"{p['cameras_used'] or '?'} ({p['wait_s']:.1f} s); planning")  # fmt: skip
-    for name in ("observation", "goal", "tool"):  # the request's clouds, for `toolgen plan` replays
+    for name in ("observation", "goal", "tool"):  # the request, for `toolgen plan` replays
         save_cloud(out / f"{name}.npy", perceived[name])
+    np.save(out / "tool_pose_hint.npy", perceived["tool_in_dough"])
     plan, plan_wall = _plan(session, config, perceived)
     summary["plan"] = {"wall_s": plan_wall, "message": plan.message, "poses": len(plan.tool_poses),
                        "timings_s": {t.stage: t.seconds for t in plan.timings}}  # fmt: skip

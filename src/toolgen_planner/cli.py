@@ -30,6 +30,7 @@ def _cmd_plan(args) -> int:
         task=args.task,
         num_reset_inits=args.inits,
         seed=args.seed,
+        tool_pose_hint=_tool_pose_hint(args),
     )
     if not os.environ.get("ROS_DOMAIN_ID"):
         print("toolgen plan: set ROS_DOMAIN_ID to the domain `toolgen launch` printed", file=sys.stderr)
@@ -69,10 +70,22 @@ def _cmd_align(args) -> int:
     return EXIT_OK
 
 
+def _tool_pose_hint(args):
+    """--tool-pose-hint: a (4, 4) .npy (the held tool's pose in the dough frame, as `toolgen run-task` saves it)."""
+    if not args.tool_pose_hint:
+        return None
+    import numpy as np
+
+    from toolgen_common.poses import check_rigid_poses
+
+    return check_rigid_poses(np.load(args.tool_pose_hint)[None], args.tool_pose_hint)[0]
+
+
 def _planner_config(args) -> PlannerConfig:
     from dataclasses import replace
 
-    config = PlannerConfig(reset_samples=args.samples, seed=args.seed or config_default(PlannerConfig, "seed"))
+    config = PlannerConfig(reset_samples=args.samples, seed=args.seed or config_default(PlannerConfig, "seed"),
+                           path_start=args.path_start)  # fmt: skip
     if args.weights:
         config = replace(config, weights=args.weights)
     if args.method:
@@ -90,7 +103,8 @@ def _cmd_generate(args) -> int:
     observation, goal = load_cloud(args.observation), load_cloud(args.goal)
     tools = [load_cloud(path) for path in (args.candidates or [args.tool])]
     planner = ToolGenPlanner.load(_planner_config(args))
-    plan = planner.plan(observation, goal, tools, task=args.task or "", seed=args.seed)
+    plan = planner.plan(observation, goal, tools, task=args.task or "", seed=args.seed,
+                        tool_pose_hint=_tool_pose_hint(args))  # fmt: skip
     report = plan.to_json(include_clouds=True)
     report["weights"] = planner.config.weights
     with open(args.out, "w") as f:
@@ -122,6 +136,9 @@ def _add_planner_options(p) -> None:
                    help="G_reset samples drawn; the best aligned is kept")  # fmt: skip
     p.add_argument("--method", choices=METHODS, help="pose optimiser (default: fast)")
     p.add_argument("--seed", type=int, default=0, help="0: the configured seed")
+    p.add_argument("--path-start", choices=("generated", "aligned"),
+                   default=config_default(PlannerConfig, "path_start"),
+                   help="G_path's first cloud: the kept G_reset sample or the real tool at the reset pose")  # fmt: skip
 
 
 def _bench_pose_opt(args) -> dict:
@@ -141,6 +158,8 @@ def register(commands, bench) -> None:
     p.add_argument("--inits", type=int, default=0, help="reset initialisations (0 = planner default)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for the answer")
+    p.add_argument("--tool-pose-hint", help="(4, 4) .npy: the held tool's pose in the dough frame (breaks ties of "
+                   "the reset's rotation; `toolgen run-task` saves it)")  # fmt: skip
     p.add_argument("--out", help="also write the JSON here")
     p.set_defaults(func=_cmd_plan)
 
@@ -152,6 +171,8 @@ def register(commands, bench) -> None:
     p.add_argument("--task", default="", help="roll | cut | small_scoop | large_scoop (reported only)")
     p.add_argument("--out", required=True, help="plan.json: reset_pose, delta_poses, tool_poses, generated clouds")
     p.add_argument("--gif", help="also draw the plan over time")
+    p.add_argument("--tool-pose-hint", help="(4, 4) .npy: the held tool's pose in the dough frame (breaks ties of "
+                   "the reset's rotation; `toolgen run-task` saves it)")  # fmt: skip
     _add_planner_options(p)
     p.set_defaults(func=_cmd_generate)
 

@@ -8,7 +8,7 @@ background thread when the node starts; a request that arrives meanwhile waits f
 A missing or corrupt weights file is answered MODEL_NOT_LOADED with the path and the problem; the node stays up.
 Requests queue (`queue_depth` deep, reliable) and are planned one at a time.
 
-Parameters: weights, reset_samples, load_wait_s, queue_depth, threads.
+Parameters: weights, reset_samples, path_start, load_wait_s, queue_depth, threads.
 Run: `python -m toolgen_planner.node` (or `toolgen launch planner`).
 """
 
@@ -167,9 +167,10 @@ class PlannerNode(Node):
         weights = self.declare_parameter("weights", default_weights()).value
         samples = self.declare_parameter("reset_samples", PlannerConfig.reset_samples).value
         threads = self.declare_parameter("threads", PlannerConfig.threads).value
+        path_start = self.declare_parameter("path_start", PlannerConfig.path_start).value
         self._load_wait_s = float(self.declare_parameter("load_wait_s", 60.0).value)
         depth = int(self.declare_parameter("queue_depth", 1000).value)
-        self._config = PlannerConfig(weights=weights, reset_samples=samples, threads=threads)
+        self._config = PlannerConfig(weights=weights, reset_samples=samples, threads=threads, path_start=path_start)
         self._planner = None
         self._load_error = ""
         self._loaded = threading.Event()

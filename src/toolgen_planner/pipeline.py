@@ -6,7 +6,8 @@ tool frame; clouds of any size are resampled to the model's sizes. Steps and the
   reset_generate_s  G_reset draws `reset_samples` clouds P^gen_0 of that tool at the reset pose
   reset_align_s     the real tool is aligned coarsely to each; the sample it fits best is kept and aligned in
                     full (J_reset) -> T_0
-  path_generate_s   G_path's per-point flows of P^gen_0, a weighted SVD per step -> P^gen_1..H
+  path_generate_s   G_path's per-point flows of P^gen_0 (the real tool at T_0, or with path_start "generated" the
+                    kept sample itself), a weighted SVD per step -> P^gen_1..H
   path_align_s      the real tool is aligned along P^gen_1..H (J_delta) -> T_1..T_H
 Outputs: poses of the chosen tool cloud's frame in the dough frame (`Plan`).
 """
@@ -33,7 +34,8 @@ STAGES = ("score_s", "reset_generate_s", "reset_align_s", "path_generate_s", "pa
 @dataclass
 class Plan:
     """reset_pose (4, 4); delta_poses (H, 4, 4) world-frame with X_t = T_t X_{t-1}; tool_poses (H+1, 4, 4);
-    generated (H+1, M, 3) P^gen_0..H [m, dough frame]; scores: D_score of each candidate in [0, 1];
+    generated (H+1, M, 3) P^gen_0..H [m, dough frame] (P^gen_0: see PlannerConfig.path_start);
+    scores: D_score of each candidate in [0, 1];
     reset_fit_m: CD(P^gen_0 -> T P^tool) of every reset sample after the coarse ranking alignment (the kept one
     is `reset_sample`; it is then aligned in full: reset_cost)."""
 
@@ -157,7 +159,11 @@ class ToolGenPlanner:
         lap("reset_align_s")
 
         with torch.no_grad():
-            start = samples[best : best + 1]
+            if config.path_start == "aligned":
+                placed = resample(tool, model.generated_points, rng) @ reset.pose[:3, :3].T + reset.pose[:3, 3]
+                start = to_model(torch.from_numpy(placed.astype(np.float32))[None], centre, radius)
+            else:
+                start = samples[best : best + 1]
             moved = apply_motions(flows_to_motions(start, net.path_flows(dough, start, goal_t)), start)[0]
             generated = (torch.cat([start, moved]) * radius + centre).numpy()
             lap("path_generate_s")
@@ -174,7 +180,7 @@ class ToolGenPlanner:
             generated=generated,
             reset_sample=best,
             reset_fit_m=fits or [reset.fit_cost],
-            reset_cost=result.reset_cost,
+            reset_cost=reset.cost,
             delta_cost=result.delta_cost,
             task=task,
             timings=timings,

@@ -1,7 +1,10 @@
 """The ToolGen pipeline with the shipped weights on the example scenes (held-out demos, data/examples)."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from toolgen_common import HORIZON, TASKS
@@ -53,6 +56,20 @@ def test_reset_pose_does_not_depend_on_the_tool_frame(planner):
     # Every point within 2 mm, the perception's voxel: the networks see the tool resampled in its own frame, so
     # the reset moves by about a millimetre (the weights of 2026-12-22: 1.1-1.4 mm, their predecessors < 1 mm).
     assert np.linalg.norm(a - b, axis=1).max() < 0.002
+
+
+def test_g_path_starts_from_the_real_tool_at_the_reset_pose_unless_told_to_start_from_the_sample(planner):
+    scene = load_example("roll")
+    args = (scene["observation"], scene["goal"], [scene["tool"]])
+    aligned = planner.plan(*args, seed=4)
+    sampled = ToolGenPlanner(planner.net, planner.metadata, replace(planner.config, path_start="generated")).plan(
+        *args, seed=4
+    )
+    np.testing.assert_array_equal(aligned.reset_pose, sampled.reset_pose)  # the same reset: only P^gen_0 differs
+    real_tool_at_reset = cKDTree(tool_points_in_world(aligned.reset_pose, scene["tool"]))
+    assert real_tool_at_reset.query(aligned.generated[0])[0].max() < 1e-5  # P^gen_0 = points of the real tool at T_0
+    assert real_tool_at_reset.query(sampled.generated[0])[0].mean() > 5e-4  # P^gen_0 = the G_reset sample
+    assert not np.allclose(aligned.generated[1:], sampled.generated[1:], atol=1e-3)
 
 
 def test_scorer_picks_each_tasks_training_tool(planner):
