@@ -98,7 +98,11 @@ BUILTIN_GRAPHS: dict[str, tuple[NodeSpec, ...]] = {
             ),
         ),
         NodeSpec("planner", "toolgen_planner.node", ("--ros-args", "-p", "use_sim_time:=true", "-p", "threads:=1")),
-        NodeSpec("executor", "toolgen_executor.node", ("--ros-args", "-p", "use_sim_time:=true")),
+        # The executor sends each joint sample 0.25 s of simulated time before its stamp; the bridge applies it at
+        # the stamp, so a starved executor changes nothing about the motion.
+        NodeSpec(
+            "executor", "toolgen_executor.node", ("--ros-args", "-p", "use_sim_time:=true", "-p", "send_ahead_s:=0.25")
+        ),
     ),
 }
 

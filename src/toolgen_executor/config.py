@@ -109,6 +109,11 @@ class ExecutorConfig:
     joint_state_timeout_s: float = 2.0  # joint_states older than this: the robot is gone
     path_tolerance_m: float = 0.005  # the smoothed tool motion may leave the planned path by this much
     base_frame: str = "panda_link0"
+    # joint_state output: send each sample this long before its stamp, for a consumer that applies commands at
+    # their stamps (the sim bridge): every sample then arrives in time however the executor is scheduled (under
+    # load, samples sent at their time reached the bridge late or were dropped, and the same plan scooped
+    # 0.79 or -0.05). 0: at its time, for a driver that applies a command when it arrives.
+    send_ahead_s: float = 0.0
 
     def __post_init__(self):
         check_choice("end_link", self.end_link, END_LINKS)
@@ -118,5 +123,8 @@ class ExecutorConfig:
         check_range("tracking_window_s", self.tracking_window_s, 0.0, 10.0)
         check_range("joint_state_timeout_s", self.joint_state_timeout_s, 0.0, 60.0, low_inclusive=False)
         check_range("path_tolerance_m", self.path_tolerance_m, 0.0, 1.0, low_inclusive=False)
+        check_range("send_ahead_s", self.send_ahead_s, 0.0, 2.0)
+        if self.send_ahead_s > 0 and self.output_mode != "joint_state":
+            raise ConfigError(f"send_ahead_s applies to output_mode joint_state, not {self.output_mode}")
         if not self.base_frame:
             raise ConfigError("base_frame must not be empty")

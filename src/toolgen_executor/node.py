@@ -14,9 +14,10 @@ Parameters:
                      cartesian: geometry_msgs/PoseStamped flange goals on `cartesian_goal` every waypoint period
                      (the paper's way, for a Cartesian impedance controller).
   control_rate_hz, limit_scale, num_waypoints, tracking_abort_m, tracking_window_s,
-  joint_state_timeout_s, base_frame: the fields of `ExecutorConfig` (toolgen_executor/config.py), with its
-  defaults (100 Hz, 0.5 of Franka's velocity/acceleration/jerk limits, H+1 = 51 poses (0: any number),
-  30 mm, 0.3 s, 2.0 s, panda_link0). An invalid value stops the node with a message naming it.
+  joint_state_timeout_s, base_frame, send_ahead_s: the fields of `ExecutorConfig` (toolgen_executor/config.py),
+  with its defaults (100 Hz, 0.5 of Franka's velocity/acceleration/jerk limits, H+1 = 51 poses (0: any number),
+  30 mm, 0.3 s, 2.0 s, panda_link0, 0 s: each joint_state sample sent at its stamp; the sim graph sends 0.25 s
+  ahead, the bridge applies commands at their stamps). An invalid value stops the node with a message naming it.
   use_sim_time       (rclpy's own) true: streaming, stamps and joint_states freshness run on /clock (the sim
                      bridge's simulated time), so a simulator slower than real time is followed, not aborted;
                      a stopped /clock pauses the executor with the simulation.
@@ -76,6 +77,7 @@ _ERROR_CODES = (
 _SMOOTHING_PARAMETERS = ("control_rate_hz", "limit_scale")
 _EXECUTOR_PARAMETERS = (
     "output_mode", "num_waypoints", "tracking_abort_m", "tracking_window_s", "joint_state_timeout_s", "base_frame",
+    "send_ahead_s",
 )  # fmt: skip
 
 

@@ -2,7 +2,9 @@
 
 A goal is planned from where the arm is (the measured state, or where a preempted goal left it, still moving),
 then streamed sample by sample at the control rate. Paths:
-- stream: every sample is sent at its time; a sample whose time has passed is dropped, never sent late;
+- stream: every sample is sent at its time (or `send_ahead_s` before it, stamped with its time); a sample more
+  than one period past its time is dropped, never sent late; a new stream or stop continues the stamps of the
+  last sample sent, so they never go back;
 - preempt: the newest goal wins. Every goal takes a ticket when it arrives (`supersede`); a goal whose ticket
   is no longer the newest ends PREEMPTED: a streaming one at its next sample, a waiting or planning one as
   soon as it holds the motion. The newer plan starts from the last sent sample's position, velocity and
@@ -91,6 +93,7 @@ class StreamingCore:
         self._newest = 0  # ticket of the newest goal; every other goal is superseded
         self._motion_lock = threading.Lock()  # one goal moves the arm at a time
         self._handover: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (q, dq, ddq), still moving
+        self._last_due = float("-inf")  # the time the last sample sent is meant for
 
     # ------------------------------------------------------------------ goals
     def supersede(self) -> int:
@@ -183,8 +186,9 @@ class StreamingCore:
         trajectory = plan.trajectory
         self.port.on_start(plan)
         dt = 1.0 / plan.smoothing.control_rate_hz
+        ahead = self.config.send_ahead_s
         waypoints = trajectory.waypoint_times
-        start = self.port.clock()  # t = 0 is now: the measured state, or the handed-over one
+        start = self._timeline_start()  # t = 0: the measured state, or the handed-over one
         next_waypoint, i = 0, first
         last = len(trajectory.t) - 1
         while i <= last:
@@ -197,10 +201,10 @@ class StreamingCore:
             now = self.port.clock() - start
             fresh = fresh_samples(trajectory.t[i:], now - dt)  # a sample more than one period late is stale
             i = i + int(fresh[0]) if fresh.size else last  # the final (rest) sample is always sent
-            delay = trajectory.t[i] - now
+            delay = trajectory.t[i] - ahead - now
             if delay > 0:
                 self.port.sleep(delay)
-            self.port.send(trajectory.q[i], trajectory.dq[i], start + float(trajectory.t[i]))
+            self._send(trajectory.q[i], trajectory.dq[i], start + float(trajectory.t[i]))
             while next_waypoint < len(waypoints) and trajectory.t[i] >= waypoints[next_waypoint] - 1e-9:
                 try:
                     error = self._tracking_error(next_waypoint, plan, tool_in_flange, i)
@@ -225,7 +229,7 @@ class StreamingCore:
         measured_position = self.planner.tool_positions(np.asarray(q)[None], tool_in_flange)[0]
         # Distance to the closest commanded position of the last `tracking_window_s`: tolerant of the
         # state's transport latency, still catching an arm that does not follow.
-        window = int(self.config.tracking_window_s * plan.smoothing.control_rate_hz)
+        window = int((self.config.tracking_window_s + self.config.send_ahead_s) * plan.smoothing.control_rate_hz)
         recent = plan.tool_positions[max(0, sample - window) : sample + 1]
         error = float(np.min(np.linalg.norm(recent - measured_position, axis=1)))
         if error > self.config.tracking_abort_m:
@@ -243,10 +247,18 @@ class StreamingCore:
     def _stop_from(self, state, smoothing: SmoothingConfig) -> None:
         """Stream a jerk-limited stop from state (q, dq, ddq), the state last sent."""
         stop = stop_trajectory(*state, smoothing)
-        start = self.port.clock()
+        start = self._timeline_start()
         for j in range(1, len(stop.t)):  # sample 0 is the state already sent
-            delay = stop.t[j] - (self.port.clock() - start)
+            delay = stop.t[j] - self.config.send_ahead_s - (self.port.clock() - start)
             if delay > 0:
                 self.port.sleep(delay)
-            self.port.send(stop.q[j], stop.dq[j], start + float(stop.t[j]))
+            self._send(stop.q[j], stop.dq[j], start + float(stop.t[j]))
         self.port.on_rest(stop.q[-1], float(stop.t[-1]))
+
+    def _send(self, q: np.ndarray, dq: np.ndarray, due: float) -> None:
+        self.port.send(q, dq, due)
+        self._last_due = due
+
+    def _timeline_start(self) -> float:
+        """Time zero of a new stream or stop: now, or, while samples sent ahead are still due, the last one's."""
+        return max(self.port.clock(), self._last_due)

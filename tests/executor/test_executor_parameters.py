@@ -47,8 +47,15 @@ def test_defaults_are_the_config_defaults(context):
     "name, value, message",
     [("output_mode", "velocity", r"output_mode must be one of \('joint_state', 'joint_trajectory', 'cartesian'\)"),
      ("limit_scale", 1.5, r"limit_scale must be in \(0, 1\]"),
-     ("num_waypoints", -3, r"num_waypoints must be in \[0, 100000\]")],
+     ("num_waypoints", -3, r"num_waypoints must be in \[0, 100000\]"),
+     ("send_ahead_s", -0.1, r"send_ahead_s must be in \[0(\.0)?, 2(\.0)?\]")],
 )  # fmt: skip
 def test_an_invalid_parameter_is_named(context, name, value, message):
     with pytest.raises(ConfigError, match=message):
         ExecutorNode(context=context, parameter_overrides=[Parameter(name, value=value)])
+
+
+def test_samples_sent_ahead_need_the_joint_state_output(context):
+    overrides = [Parameter("output_mode", value="cartesian"), Parameter("send_ahead_s", value=0.25)]
+    with pytest.raises(ConfigError, match="send_ahead_s applies to output_mode joint_state, not cartesian"):
+        ExecutorNode(context=context, parameter_overrides=overrides)

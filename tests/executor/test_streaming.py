@@ -29,6 +29,7 @@ class SimulatedArm:
         self.stamp = self.t if publishing else None
         self.frozen, self.dead_after = frozen, dead_after
         self.sent: list[tuple[float, np.ndarray, np.ndarray]] = []  # (due, q, dq)
+        self.sent_at: list[float] = []  # clock time of each send
         self.rest_calls = 0
         self.on_send = None  # callable(count) run after each command, to trigger preempt / cancel
 
@@ -40,6 +41,7 @@ class SimulatedArm:
 
     def send(self, q, dq, due) -> None:
         self.sent.append((due, np.array(q), np.array(dq)))
+        self.sent_at.append(self.t)
         alive = self.dead_after is None or len(self.sent) < self.dead_after
         if alive:
             if not self.frozen:
@@ -135,6 +137,18 @@ def test_preemption_hands_over_the_moving_state_to_the_next_goal(planner, sweep)
     np.testing.assert_allclose(plan.trajectory.dq[0], last_dq, atol=1e-9)  # at the same velocity
     assert arm.rest_calls == 0
     assert_continuous_and_within_limits(arm)
+
+
+def test_samples_sent_ahead_keep_their_stamps_in_order_through_a_preemption_and_a_cancel(planner, sweep):
+    arm = SimulatedArm(Q_READY)
+    core = make_core(arm, planner, send_ahead_s=0.2)
+    preempted_while_moving(arm, core, sweep)
+    outcome, _ = core.run(sweep, cancel_requested=lambda: len(arm.sent) >= 100)
+    assert outcome is Outcome.CANCELED and arm.rest_calls == 1
+    ahead = np.array([due for due, _, _ in arm.sent]) - np.array(arm.sent_at)
+    assert ahead.min() > -1e-9 and ahead.max() < 0.2 + 1e-9  # never late, never more than 0.2 s early
+    assert np.isclose(ahead, 0.2).mean() > 0.8  # once under way, every sample goes out 0.2 s early
+    assert_continuous_and_within_limits(arm)  # the next goal and the stop continue the stamps: none goes back
 
 
 def test_tracking_abort_comes_to_rest_then_raises(planner, sweep):
