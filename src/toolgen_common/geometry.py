@@ -121,6 +121,19 @@ def principal_frame(points: torch.Tensor) -> torch.Tensor:
     return torch.stack([axes[..., 0], axes[..., 1], third], dim=-1)
 
 
+def principal_frame_variants(points: torch.Tensor, min_skew: float) -> torch.Tensor:
+    """The principal frame (`principal_frame`) of one centred cloud (N, 3), and, when the normalised third moment
+    |E[x^3]| / sigma^3 along its second axis is below min_skew (the sign of that axis a guess: across a
+    mirror-symmetric tool, which a one-sided view flips), the same frame turned over about its first axis (the
+    second and third axes negated): (V, 3, 3), V 1 or 2, the principal frame first."""
+    R = principal_frame(points[None])[0]
+    along = points @ R[:, 1]
+    skew = (along**3).mean() / along.var(unbiased=False).clamp_min(1e-30) ** 1.5
+    if skew.abs() >= min_skew:
+        return R[None]
+    return torch.stack([R, R * torch.tensor([1.0, -1.0, -1.0], dtype=R.dtype)])
+
+
 # ---------------------------------------------------------------- SE(3)
 def make_pose(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     """(..., 3, 3), (..., 3) -> (..., 4, 4)."""

@@ -35,10 +35,11 @@ def from_model(points: torch.Tensor, centre: torch.Tensor, radius: torch.Tensor)
     return points * radius.view(*shape, 1) + centre.view(*shape, 3)
 
 
-def canonical_tool(tool: torch.Tensor, radius: torch.Tensor) -> torch.Tensor:
-    """The real tool's cloud (B, N, 3) [m, any frame] as the encoders see it (see the module docstring)."""
+def canonical_tool(tool: torch.Tensor, radius: torch.Tensor, frame: torch.Tensor | None = None) -> torch.Tensor:
+    """The real tool's cloud (B, N, 3) [m, any frame] as the encoders see it (see the module docstring).
+    frame (B, 3, 3): the axes to use (default: each cloud's own principal frame)."""
     centred = tool - tool.mean(1, keepdim=True)
-    return centred @ principal_frame(centred) / radius.view(-1, 1, 1)
+    return centred @ (principal_frame(centred) if frame is None else frame) / radius.view(-1, 1, 1)
 
 
 def labels(sizes: tuple[int, ...], batch: int) -> torch.Tensor:

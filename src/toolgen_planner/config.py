@@ -88,6 +88,14 @@ class PlannerConfig:
     reset_samples: int = 3  # P^gen_0 samples drawn; the one the real tool fits best is kept (4 gave the same eval)
     rank_inits: int = 16  # samples are ranked by a coarse alignment (ICP from this many starts + 4 principal-
     rank_points: int = 100  # axis ones, on clouds of this many points); the best is then aligned in full
+    # G_reset's tool clouds are canonicalised in their principal frame, axes signed by their third moment. Across a
+    # mirror-symmetric tool (a ladle's width: 0.07 of sigma^3) the sign is a guess that a one-sided, perceived cloud
+    # flips (the ladle as the rig sees it: Large scoop 0.79 instead of 0.95). When the second axis's is below this,
+    # G_reset is sampled in the frame turned over too (twice the samples), and a sample of the turned frame is kept
+    # when the real tool fits it better by frame_fit_margin_m (a knife's fits differ by 0-0.5 mm from one frame to
+    # the other, the perceived ladle's by 0.95 mm). 0: the principal frame only.
+    frame_skew_min: float = 0.3
+    frame_fit_margin_m: float = 0.0005
     sampling_steps: int = 0  # Heun steps of G_reset (0: the model's own)
     seed: int = 0  # requests with seed 0 use this one
     # G_path's P^gen_0: "aligned", the real tool's cloud at T_0 (beyond the paper: the trajectory is then one the
@@ -101,6 +109,8 @@ class PlannerConfig:
         check_range("reset_samples", self.reset_samples, 1, 64, integer=True)
         check_range("rank_inits", self.rank_inits, 1, 100000, integer=True)
         check_range("rank_points", self.rank_points, 3, 100000, integer=True)
+        check_range("frame_skew_min", self.frame_skew_min, 0.0)
+        check_range("frame_fit_margin_m", self.frame_fit_margin_m, 0.0, 1.0)
         check_range("sampling_steps", self.sampling_steps, 0, 1000, integer=True)
         check_range("seed", self.seed, 0, integer=True)
         check_range("threads", self.threads, 1, 256, integer=True)

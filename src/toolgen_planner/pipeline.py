@@ -3,9 +3,12 @@
 Inputs (metres): the dough P^o and the goal P^g in the dough frame, and one or more tool clouds, each in its own
 tool frame; clouds of any size are resampled to the model's sizes. Steps and their timing keys:
   score_s           D_score rates every candidate tool; the best is used (one tool: it is scored and used)
-  reset_generate_s  G_reset draws `reset_samples` clouds P^gen_0 of that tool at the reset pose
-  reset_align_s     the real tool is aligned coarsely to each; the sample it fits best is kept and aligned in
-                    full (J_reset) -> T_0
+  reset_generate_s  G_reset draws `reset_samples` clouds P^gen_0 of that tool at the reset pose, the tool's
+                    clouds seen in the principal frame of all its points, and as many again in that frame turned
+                    over when the sign of its second axis is a guess (PlannerConfig.frame_skew_min)
+  reset_align_s     the real tool is aligned coarsely to each; the sample it fits best is kept (one of the
+                    turned frame's only when it fits better by frame_fit_margin_m) and aligned in full
+                    (J_reset) -> T_0
   path_generate_s   G_path's per-point flows of P^gen_0 (the real tool at T_0, or with path_start "generated" the
                     kept sample itself), a weighted SVD per step -> P^gen_1..H
   path_align_s      the real tool is aligned along P^gen_1..H (J_delta) -> T_1..T_H
@@ -20,6 +23,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
+from toolgen_common.geometry import principal_frame_variants
 from toolgen_common.points import check_points
 from toolgen_model.checkpoint import load_model
 from toolgen_model.networks import ToolGenNet
@@ -139,22 +143,30 @@ class ToolGenPlanner:
             chosen = int(scores.argmax())
             lap("score_s")
 
-            K = config.reset_samples
-            condition = net.reset_condition(scene, features[chosen : chosen + 1]).expand(K, -1)
-            points = torch.from_numpy(resample(tools[chosen], model.generated_points, rng))[None]
-            source = canonical_tool(points, radius).expand(K, -1, -1)
+            # One frame for the chosen tool's clouds, from all its points, and that frame turned over where the
+            # sign of its second axis is a guess: K samples in each, ranked by how well the real tool fits them.
+            full = torch.from_numpy(tools[chosen].astype(np.float32))
+            frames = principal_frame_variants(full - full.mean(0), config.frame_skew_min)
+            V, K = len(frames), config.reset_samples
+            seen = clouds[chosen : chosen + 1].expand(V, -1, -1)
+            own = net.encode_tool(canonical_tool(seen, radius.expand(V), frames))
+            condition = net.reset_condition(scene.expand(V, -1), own).repeat_interleave(K, 0)
+            points = torch.from_numpy(resample(tools[chosen], model.generated_points, rng))[None].expand(V, -1, -1)
+            source = canonical_tool(points, radius.expand(V), frames).repeat_interleave(K, 0)
             samples = net.sample_reset(condition, source, g, config.sampling_steps)
             samples_m = (samples * radius + centre).numpy()
             lap("reset_generate_s")
 
         tool = tools[chosen]
-        if K == 1:
+        if len(samples_m) == 1:
             fits, best = [], 0
         else:
             coarse = replace(pose_config, num_reset_inits=config.rank_inits, fast_min_inits=config.rank_inits,
                              fast_points=config.rank_points, fast_refine_iters=0, fast_final_iters=0)  # fmt: skip
-            fits = [align_reset(tool, observation, samples_m[k], coarse).fit_cost for k in range(K)]
-            best = int(np.argmin(fits))
+            fits = [align_reset(tool, observation, sample, coarse).fit_cost for sample in samples_m]
+            best = int(np.argmin(fits[:K]))
+            if V == 2 and min(fits[K:]) < fits[best] - config.frame_fit_margin_m:  # clearly the better frame
+                best = K + int(np.argmin(fits[K:]))
         reset = align_reset(tool, observation, samples_m[best], pose_config, rotation_hint=hint)
         lap("reset_align_s")
 

@@ -95,3 +95,20 @@ def test_normalized_chamfer_decrease():
     assert g.normalized_chamfer_decrease(start, goal, goal) == pytest.approx(1.0)
     assert g.normalized_chamfer_decrease(start, start, goal) == pytest.approx(0.0)
     assert g.normalized_chamfer_decrease(start, goal + 0.15, goal) > 0.5
+
+
+def test_principal_frame_variants_turn_the_frame_over_when_its_second_axis_sign_is_a_guess():
+    rng = np.random.default_rng(0)
+    # A "ladle": skewed along its long axis (x), mirror-symmetric across y, skewed in z; a lopsided cloud.
+    ladle = np.stack([rng.exponential(0.05, 4000), rng.normal(0, 0.02, 4000), rng.exponential(0.01, 4000)], 1)
+    lopsided = rng.exponential(size=(4000, 3)) * [0.05, 0.02, 0.01]
+    for cloud, count in ((ladle, 2), (lopsided, 1)):
+        points = torch.from_numpy(cloud - cloud.mean(0))
+        frames = g.principal_frame_variants(points, 0.3)
+        assert len(frames) == count
+        torch.testing.assert_close(frames[0], g.principal_frame(points[None])[0])
+    points = torch.from_numpy(ladle - ladle.mean(0))
+    principal, turned = g.principal_frame_variants(points, 0.3)
+    assert torch.allclose(torch.linalg.det(turned), torch.ones((), dtype=turned.dtype))  # still a rotation
+    torch.testing.assert_close(torch.diag(principal.T @ turned), torch.tensor([1.0, -1.0, -1.0], dtype=turned.dtype))
+    assert len(g.principal_frame_variants(points, 0.0)) == 1

@@ -4,10 +4,12 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+import torch
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from toolgen_common import HORIZON, TASKS
+from toolgen_common.geometry import principal_frame, principal_frame_variants
 from toolgen_common.points import EmptyCloudError, NonFiniteCloudError
 from toolgen_common.poses import check_rigid_poses
 from toolgen_planner.bench_plan import load_example
@@ -34,9 +36,13 @@ def test_plans_every_task_with_rigid_poses_and_stage_timings(planner, task):
     assert set(STAGES) | {"total_s"} == plan.timings.keys()
     # The real tool sits where the generated reset cloud is (a trained model, aligned): within 1.5 cm.
     assert plan.reset_cost < 0.015 + 0.1 * 0.1
-    assert len(plan.reset_fit_m) == planner.config.reset_samples and plan.reset_sample == int(
-        np.argmin(plan.reset_fit_m)
-    )
+    tool = torch.from_numpy(scene["tool"] - scene["tool"].mean(0)).float()
+    frames = len(principal_frame_variants(tool, planner.config.frame_skew_min))
+    fits, K, kept = plan.reset_fit_m, planner.config.reset_samples, plan.reset_sample
+    assert len(fits) == frames * K
+    # the best fit in the principal frame, or the turned frame's best where it fits better by the margin
+    margin = planner.config.frame_fit_margin_m
+    assert kept == int(np.argmin(fits[:K])) or fits[kept] == min(fits[K:]) < min(fits[:K]) - margin
     # The tool starts above the table and does not end far from the dough (dough frame: z up, origin at its centre).
     assert tool_points_in_world(plan.reset_pose, scene["tool"])[:, 2].min() > -0.005
     assert np.linalg.norm(plan.tool_poses[-1][:2, 3]) < 0.25
@@ -70,6 +76,29 @@ def test_g_path_starts_from_the_real_tool_at_the_reset_pose_unless_told_to_start
     assert real_tool_at_reset.query(aligned.generated[0])[0].max() < 1e-5  # P^gen_0 = points of the real tool at T_0
     assert real_tool_at_reset.query(sampled.generated[0])[0].mean() > 5e-4  # P^gen_0 = the G_reset sample
     assert not np.allclose(aligned.generated[1:], sampled.generated[1:], atol=1e-3)
+
+
+def test_a_ladle_whose_canonical_frame_flips_is_planned_to_the_same_reset(planner):
+    """The ladle mirrored across its symmetry plane is the same tool, but the third moment across that plane, which
+    signs the canonical frame's second axis, changes sign (a one-sided perceived cloud does the same): the planner
+    samples G_reset in both frames and the real tool's fit picks."""
+    scene = load_example("large_scoop")
+    tool = scene["tool"].astype(np.float64)
+    centre = tool.mean(0)
+    normal = principal_frame(torch.from_numpy(tool - centre)[None])[0, :, 1].numpy()
+    mirrored = tool - 2 * ((tool - centre) @ normal)[:, None] * normal
+    frames = principal_frame(torch.from_numpy(np.stack([tool, mirrored]) - centre))
+    np.testing.assert_allclose(torch.diag(frames[0].T @ frames[1]).numpy(), [1, -1, -1], atol=1e-6)
+
+    def reset_gap_m(config):
+        plans = [ToolGenPlanner(planner.net, planner.metadata, config).plan(scene["observation"], scene["goal"],
+                                                                            [cloud], seed=3)
+                 for cloud in (tool, mirrored)]  # fmt: skip
+        a, b = (tool_points_in_world(p.reset_pose, c) for p, c in zip(plans, (tool, mirrored), strict=True))
+        return (cKDTree(a).query(b)[0].mean() + cKDTree(b).query(a)[0].mean()) / 2
+
+    assert reset_gap_m(planner.config) < 0.007  # measured 4.9 mm (the mirror image is 2.6 mm off the ladle)
+    assert reset_gap_m(replace(planner.config, frame_skew_min=0.0)) > 0.01  # one frame: 13.7 mm
 
 
 def test_scorer_picks_each_tasks_training_tool(planner):
