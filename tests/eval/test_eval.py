@@ -26,7 +26,7 @@ def test_eval_episode_is_recorded_and_resumed(tmp_path):
     assert (row["method"], row["setting"], row["task"], row["tool"], row["goal_seed"]) == (
         "toolgen", "random-pose", "roll", "pin_plain", 9)  # fmt: skip
     assert -1.0 < row["normalized_chamfer_decrease"] <= 1.0 and row["waypoints"] == 50
-    assert len(row["reset_fit_mm"]) == 2 and row["plan_s"] > 0
+    assert len(row["reset_fit_mm"]) == 2 * 2 and row["plan_s"] > 0  # 2 samples in each of the pin's two frames
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["summary"]["toolgen/random-pose/roll"]["episodes"] == 1
     name = "random-pose_roll_pin_plain_9_toolgen"  # the sampled episode's GIF, its clouds, the report's pictures
