@@ -70,8 +70,14 @@ def _cmd_align(args) -> int:
     return EXIT_OK
 
 
+TOOL_POSE_HINT_HELP = (
+    "(4, 4) .npy: the held tool's pose in the dough frame (breaks ties of the reset's rotation; "
+    "`toolgen run-task` saves it)"
+)
+
+
 def _tool_pose_hint(args):
-    """--tool-pose-hint: a (4, 4) .npy (the held tool's pose in the dough frame, as `toolgen run-task` saves it)."""
+    """--tool-pose-hint loaded and checked as a rigid pose (None when not given)."""
     if not args.tool_pose_hint:
         return None
     import numpy as np
@@ -158,8 +164,7 @@ def register(commands, bench) -> None:
     p.add_argument("--inits", type=int, default=0, help="reset initialisations (0 = planner default)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for the answer")
-    p.add_argument("--tool-pose-hint", help="(4, 4) .npy: the held tool's pose in the dough frame (breaks ties of "
-                   "the reset's rotation; `toolgen run-task` saves it)")  # fmt: skip
+    p.add_argument("--tool-pose-hint", help=TOOL_POSE_HINT_HELP)
     p.add_argument("--out", help="also write the JSON here")
     p.set_defaults(func=_cmd_plan)
 
@@ -171,8 +176,7 @@ def register(commands, bench) -> None:
     p.add_argument("--task", default="", help="roll | cut | small_scoop | large_scoop (reported only)")
     p.add_argument("--out", required=True, help="plan.json: reset_pose, delta_poses, tool_poses, generated clouds")
     p.add_argument("--gif", help="also draw the plan over time")
-    p.add_argument("--tool-pose-hint", help="(4, 4) .npy: the held tool's pose in the dough frame (breaks ties of "
-                   "the reset's rotation; `toolgen run-task` saves it)")  # fmt: skip
+    p.add_argument("--tool-pose-hint", help=TOOL_POSE_HINT_HELP)
     _add_planner_options(p)
     p.set_defaults(func=_cmd_generate)
 

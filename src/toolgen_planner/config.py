@@ -93,7 +93,7 @@ class PlannerConfig:
     # flips (the ladle as the rig sees it: Large scoop 0.79 instead of 0.95). When the second axis's is below this,
     # G_reset is sampled in the frame turned over too (twice the samples), and a sample of the turned frame is kept
     # when the real tool fits it better by frame_fit_margin_m (a knife's fits differ by 0-0.5 mm from one frame to
-    # the other, the perceived ladle's by 0.95 mm). 0: the principal frame only.
+    # the other, the perceived ladle's by 0.63 mm). 0: the principal frame only.
     frame_skew_min: float = 0.3
     frame_fit_margin_m: float = 0.0005
     sampling_steps: int = 0  # Heun steps of G_reset (0: the model's own)
