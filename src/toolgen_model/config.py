@@ -105,6 +105,11 @@ class TrainConfig(_DictConfig):
     cloud_noise_m: float = 0.001  # Gaussian jitter of every observed point
     max_partial_view: float = 0.2  # up to this share of a cloud removed on one side (a partial view)
     reset_noise_m: float = 0.002  # jitter of G_path's reset-cloud input (it sees generated clouds at test)
+    # The real tool as the perception node's cameras see it, on this share of ToolGen's samples: only the points
+    # that three cameras above a randomly parked tool see (data.camera_views), for D_score's and G_reset's tool
+    # clouds, G_reset's source and target and G_path's reset input (the baselines see every point). A fused camera
+    # cloud of a held tool is one-sided.
+    one_sided_share: float = 0.5
     # G_path's reset input placed off the demo's by a random rigid error (per-axis std of its translation and
     # rotation vector), its targets taking the tool back onto the demo's poses within `recovery_steps`: the
     # reset the planner aligns is a few mm and degrees off, and flows learnt only from the true reset repeat
@@ -138,3 +143,4 @@ class TrainConfig(_DictConfig):
             check_range(name, getattr(self, name), 0.0)
         check_range("recovery_steps", self.recovery_steps, 1, 1000000, integer=True)
         check_range("max_partial_view", self.max_partial_view, 0.0, 0.9)
+        check_range("one_sided_share", self.one_sided_share, 0.0, 1.0)

@@ -4,7 +4,8 @@ A demo gives the dough P^o, the goal P^g, the training tool's cloud (tool frame)
 targets are the tool cloud at the reset pose (G_reset), its cumulative flows X_t X_0^-1 p - p (G_path) and the
 demo's tool among the training tools (D_score). Augmentation, as a robot's clouds differ from the demos: the
 scene rotated about the vertical axis through the dough centroid, the real tool parked in a random orientation,
-Gaussian noise on every observed point and partial views (a random side of a cloud cut away).
+Gaussian noise on every observed point, partial views (a random side of a cloud cut away) and camera views of the
+tool (only the points three cameras above it see, as the perception node's fused cloud of a held tool).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from scipy.spatial import ConvexHull
 from scipy.spatial.transform import Rotation
 
 from toolgen_common.dataset import DatasetError, Demo
@@ -95,9 +97,11 @@ def vertical_rotations(angles: torch.Tensor) -> torch.Tensor:
     return torch.stack([c, -s, o, s, c, o, o, o, i], -1).view(-1, 3, 3)
 
 
-def subset(points: torch.Tensor, n: int, g: torch.Generator, max_cut: float = 0.0) -> torch.Tensor:
+def subset(points: torch.Tensor, n: int, g: torch.Generator, max_cut: float = 0.0,
+           seen: torch.Tensor | None = None) -> torch.Tensor:  # fmt: skip
     """n random points of each cloud (B, P, 3); with max_cut > 0, first cut away up to that share of the cloud
-    on the side of a random direction (a partial view)."""
+    on the side of a random direction (a partial view); with `seen` (B, P) bool, of those points only (repeated
+    where fewer than n)."""
     B, P, _ = points.shape
     keys = torch.rand(B, P, generator=g)
     if max_cut > 0:
@@ -106,8 +110,58 @@ def subset(points: torch.Tensor, n: int, g: torch.Generator, max_cut: float = 0.
         rank = height.argsort(1).argsort(1).float() / P  # 0 (far side) .. 1 (cut side)
         cut = torch.rand(B, 1, generator=g) * max_cut
         keys = torch.where(rank >= 1 - cut, keys + 2.0, keys)  # cut points only after every kept one
-    index = keys.argsort(1)[:, :n] if n <= P else torch.randint(0, P, (B, n), generator=g)
-    return torch.gather(points, 1, index[..., None].expand(-1, -1, 3))
+    return torch.gather(points, 1, pick(keys, n, seen, g)[..., None].expand(-1, -1, 3))
+
+
+def pick(keys: torch.Tensor, n: int, seen: torch.Tensor | None, g: torch.Generator) -> torch.Tensor:
+    """Indices (B, n) of the n smallest keys (B, P) among the `seen` points (all when None), the seen ones repeated
+    in order where fewer than n."""
+    B, P = keys.shape
+    if seen is None and n > P:
+        return torch.randint(0, P, (B, n), generator=g)
+    if seen is None:
+        return keys.argsort(1)[:, :n]
+    order = torch.where(seen, keys, keys + 4.0).argsort(1)
+    count = seen.sum(1, keepdim=True).clamp_min(1)
+    return torch.gather(order, 1, torch.arange(n)[None] % count)
+
+
+CAMERA_ELEVATION_DEG = (30.0, 70.0)  # the rig's cameras look down at 50 degrees (sim_bridge.cameras)
+HPR_EXPONENT = 2.0  # hidden-point removal's radius exponent (Katz et al. 2007): larger keeps more points
+
+
+def seen_from(points: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """Mask (N,) of the points of a cloud (N, 3) that far cameras along `directions` (V, 3) (unit vectors from the
+    cloud towards each camera) see: hidden-point removal by spherical flipping about each viewpoint."""
+    centre = points.mean(0)
+    distance = 5.0 * np.linalg.norm(points - centre, axis=1).max()
+    seen = np.zeros(len(points), dtype=bool)
+    for direction in directions:
+        rays = points - (centre + distance * direction)
+        norm = np.linalg.norm(rays, axis=1, keepdims=True)
+        flipped = rays + 2.0 * (norm.max() * 10.0**HPR_EXPONENT - norm) * rays / norm
+        vertices = ConvexHull(np.vstack([flipped, np.zeros((1, 3))])).vertices
+        seen[vertices[vertices < len(points)]] = True
+    return seen
+
+
+def camera_views(clouds: torch.Tensor, share: float, g: torch.Generator) -> torch.Tensor | None:
+    """(B, P) bool: for a random `share` of the clouds (B, P, 3) (parked, world axes), the points that three
+    cameras 120 degrees apart in azimuth (a random offset) and at a random elevation (CAMERA_ELEVATION_DEG) above
+    them see; every point of the others. None where share is 0."""
+    if share <= 0:
+        return None
+    B = len(clouds)
+    chosen = torch.rand(B, generator=g) < share
+    low, high = np.radians(CAMERA_ELEVATION_DEG)
+    elevation = low + (high - low) * torch.rand(B, 1, generator=g)
+    azimuth = 2 * torch.pi * torch.rand(B, 1, generator=g) + torch.tensor([0.0, 2.0, 4.0]) * torch.pi / 3
+    directions = torch.stack([elevation.cos() * azimuth.cos(), elevation.cos() * azimuth.sin(),
+                              elevation.sin().expand(-1, 3)], -1).double().numpy()  # fmt: skip
+    seen = torch.ones(clouds.shape[:2], dtype=torch.bool)
+    for b in chosen.nonzero()[:, 0].tolist():
+        seen[b] = torch.from_numpy(seen_from(clouds[b].double().numpy(), directions[b]))
+    return seen
 
 
 @dataclass
@@ -155,18 +209,19 @@ def make_batch(
     noise = train.cloud_noise_m if train is not None else 0.0
     cut = train.max_partial_view if train is not None else 0.0
 
-    M = steps.shape[2]
-    target_index = torch.rand(B, M, generator=g).argsort(1)[:, : model.generated_points]
+    M, share = steps.shape[2], train.one_sided_share if train is not None else 0.0
+    parked = random_rotations(B, g) if train is not None else torch.eye(3).expand(B, 3, 3)
+    tool = data.tool_points[index] @ parked.transpose(1, 2)  # the real tool as it is parked
+    target_index = pick(torch.rand(B, M, generator=g), model.generated_points, camera_views(tool, share, g), g)
     target = torch.gather(steps, 2, target_index[:, None, :, None].expand(-1, steps.shape[1], -1, 3))
     reset = to_model(target[:, 0], centre, radius)
-    own = torch.gather(data.tool_points[index], 1, target_index[..., None].expand(-1, -1, 3))
-    own = own @ random_rotations(B, g).transpose(1, 2) if train is not None else own
+    own = torch.gather(tool, 1, target_index[..., None].expand(-1, -1, 3))
     source = canonical_tool(own + noise * torch.randn(own.shape, generator=g), radius)
     flows = (target[:, 1:] - target[:, :1]) / radius.view(B, 1, 1, 1)
 
     T = len(data.tools)
-    clouds = data.tools[None].expand(B, -1, -1, -1).reshape(B * T, -1, 3)
-    clouds = subset(clouds, model.tool_points, g, cut) @ random_rotations(B * T, g).transpose(1, 2)
+    clouds = data.tools[None].expand(B, -1, -1, -1).reshape(B * T, -1, 3) @ random_rotations(B * T, g).transpose(1, 2)
+    clouds = subset(clouds, model.tool_points, g, cut, camera_views(clouds, share, g))
     clouds = clouds + noise * torch.randn(clouds.shape, generator=g)
     candidates = canonical_tool(clouds, radius.repeat_interleave(T)).view(B, T, model.tool_points, 3)
     positive = data.tool_index[index]
