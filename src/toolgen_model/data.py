@@ -117,10 +117,8 @@ def pick(keys: torch.Tensor, n: int, seen: torch.Tensor | None, g: torch.Generat
     """Indices (B, n) of the n smallest keys (B, P) among the `seen` points (all when None), the seen ones repeated
     in order where fewer than n."""
     B, P = keys.shape
-    if seen is None and n > P:
-        return torch.randint(0, P, (B, n), generator=g)
     if seen is None:
-        return keys.argsort(1)[:, :n]
+        return keys.argsort(1)[:, :n] if n <= P else torch.randint(0, P, (B, n), generator=g)
     order = torch.where(seen, keys, keys + 4.0).argsort(1)
     count = seen.sum(1, keepdim=True).clamp_min(1)
     return torch.gather(order, 1, torch.arange(n)[None] % count)
@@ -210,8 +208,8 @@ def make_batch(
     cut = train.max_partial_view if train is not None else 0.0
 
     M, share = steps.shape[2], train.one_sided_share if train is not None else 0.0
-    parked = random_rotations(B, g) if train is not None else torch.eye(3).expand(B, 3, 3)
-    tool = data.tool_points[index] @ parked.transpose(1, 2)  # the real tool as it is parked
+    tool = data.tool_points[index]
+    tool = tool @ random_rotations(B, g).transpose(1, 2) if train is not None else tool  # the real tool as parked
     target_index = pick(torch.rand(B, M, generator=g), model.generated_points, camera_views(tool, share, g), g)
     target = torch.gather(steps, 2, target_index[:, None, :, None].expand(-1, steps.shape[1], -1, 3))
     reset = to_model(target[:, 0], centre, radius)
