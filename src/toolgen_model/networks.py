@@ -157,11 +157,17 @@ class ToolGenNet(nn.Module):
         self, condition: torch.Tensor, tool_points: torch.Tensor, generator: torch.Generator | None = None,
         steps: int = 0,
     ) -> torch.Tensor:  # fmt: skip
-        """P^gen_0 for each condition (B, C) -> (B, N, 3), model frame: Heun integration of the velocity field from
-        a source sample of the canonicalised tool points (B, N, 3) over `steps` (default config.sampling_steps)."""
+        """P^gen_0 for each condition (B, C) -> (B, N, 3), model frame: a source sample of the canonicalised tool
+        points (B, N, 3) carried by `flow_reset`."""
+        return self.flow_reset(self.reset_source(tool_points, condition, generator), condition, steps)
+
+    @torch.no_grad()
+    def flow_reset(self, x: torch.Tensor, condition: torch.Tensor, steps: int = 0) -> torch.Tensor:
+        """Source points x (B, N, 3) carried to P^gen_0 (B, N, 3) by Heun integration of the velocity field over
+        `steps` (default config.sampling_steps). The field moves every point on its own (it sees the condition and
+        the time, not the other points), so a subset of a source sample flows to that subset of its P^gen_0."""
         steps = steps or self.config.sampling_steps
         B = condition.shape[0]
-        x = self.reset_source(tool_points, condition, generator)
         dt = 1.0 / steps
         for k in range(steps):
             t = torch.full((B,), k * dt, dtype=x.dtype)

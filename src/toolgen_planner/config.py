@@ -86,8 +86,15 @@ class PlannerConfig:
 
     weights: str = field(default_factory=default_weights)
     reset_samples: int = 3  # P^gen_0 samples drawn; the one the real tool fits best is kept (4 gave the same eval)
-    rank_inits: int = 16  # samples are ranked by a coarse alignment (ICP from this many starts + 4 principal-
-    rank_points: int = 100  # axis ones, on clouds of this many points); the best is then aligned in full
+    # Samples are ranked by a coarse alignment: ICP from rank_inits random starts and the 4 principal-axis ones, for
+    # rank_icp_iters iterations on rank_points points of each sample's first rank_generated_points (only the kept
+    # sample is generated in full); the best is then aligned in full. On the example scenes (4 tasks x 4 seeds)
+    # against 16 starts, 20 iterations and whole samples: the same sample kept in 13 of 16 plans, J_reset of the
+    # kept one +0.1 mm (3.10 -> 3.22 mm), the ranking 2.5x faster.
+    rank_inits: int = 4
+    rank_icp_iters: int = 10
+    rank_points: int = 100
+    rank_generated_points: int = 250
     # G_reset's tool clouds are canonicalised in their principal frame, axes signed by their third moment. Across a
     # mirror-symmetric tool (a ladle's width: 0.07 of sigma^3) the sign is a guess that a one-sided, perceived cloud
     # flips (the ladle as the rig sees it: Large scoop 0.79 instead of 0.95). When the second axis's is below this,
@@ -96,7 +103,9 @@ class PlannerConfig:
     # the other, the perceived ladle's by 0.63 mm). 0: the principal frame only.
     frame_skew_min: float = 0.3
     frame_fit_margin_m: float = 0.0005
-    sampling_steps: int = 0  # Heun steps of G_reset (0: the model's own)
+    # Heun steps of G_reset (0: the model's own, 10 for the shipped weights). 5 halves the generation for +0.02 mm of
+    # validation Chamfer (held-out demos, full clouds 10.06 -> 10.08 mm, camera views 10.20 -> 10.23; 4: 10.22).
+    sampling_steps: int = 5
     seed: int = 0  # requests with seed 0 use this one
     # G_path's P^gen_0: "aligned", the real tool's cloud at T_0 (beyond the paper: the trajectory is then one the
     # real tool can follow; with perceived, partial tool clouds the closed loop scored Roll 0.90 vs 0.55-0.89, Cut
@@ -109,6 +118,8 @@ class PlannerConfig:
         check_range("reset_samples", self.reset_samples, 1, 64, integer=True)
         check_range("rank_inits", self.rank_inits, 1, 100000, integer=True)
         check_range("rank_points", self.rank_points, 3, 100000, integer=True)
+        check_range("rank_icp_iters", self.rank_icp_iters, 1, 100000, integer=True)
+        check_range("rank_generated_points", self.rank_generated_points, 3, 100000, integer=True)
         check_range("frame_skew_min", self.frame_skew_min, 0.0)
         check_range("frame_fit_margin_m", self.frame_fit_margin_m, 0.0, 1.0)
         check_range("sampling_steps", self.sampling_steps, 0, 1000, integer=True)

@@ -5,7 +5,8 @@ tool frame; clouds of any size are resampled to the model's sizes. Steps and the
   score_s           D_score rates every candidate tool; the best is used (one tool: it is scored and used)
   reset_generate_s  G_reset draws `reset_samples` clouds P^gen_0 of that tool at the reset pose, the tool's
                     clouds seen in the principal frame of all its points, and as many again in that frame turned
-                    over when the sign of its second axis is a guess (PlannerConfig.frame_skew_min)
+                    over when the sign of its second axis is a guess (PlannerConfig.frame_skew_min); each only
+                    in part (rank_generated_points) until one is kept, which is then completed
   reset_align_s     the real tool is aligned coarsely to each; the sample it fits best is kept (one of the
                     turned frame's only when it fits better by frame_fit_margin_m) and aligned in full
                     (J_reset) -> T_0
@@ -129,7 +130,7 @@ class ToolGenPlanner:
         def lap(key: str) -> None:
             nonlocal clock
             now = time.perf_counter()
-            timings[key], clock = now - clock, now
+            timings[key], clock = timings.get(key, 0.0) + now - clock, now
 
         with torch.no_grad():
             dough = torch.from_numpy(resample(observation, model.dough_points, rng))[None]
@@ -153,21 +154,32 @@ class ToolGenPlanner:
             condition = net.reset_condition(scene.expand(V, -1), own).repeat_interleave(K, 0)
             points = torch.from_numpy(resample(tools[chosen], model.generated_points, rng))[None].expand(V, -1, -1)
             source = canonical_tool(points, radius.expand(V), frames).repeat_interleave(K, 0)
-            samples = net.sample_reset(condition, source, g, config.sampling_steps)
-            samples_m = (samples * radius + centre).numpy()
+            x0 = net.reset_source(source, condition, g)
+            # Ranking needs only part of each sample: its first rank_generated_points (a random subset) are
+            # generated first; the kept sample's other points follow (points flow independently).
+            ranked = len(x0) > 1
+            split = config.rank_generated_points if ranked else x0.shape[1]
+            heads = net.flow_reset(x0[:, :split], condition, config.sampling_steps)
             lap("reset_generate_s")
 
         tool = tools[chosen]
-        if len(samples_m) == 1:
+        if not ranked:
             fits, best = [], 0
         else:
             coarse = replace(pose_config, num_reset_inits=config.rank_inits, fast_min_inits=config.rank_inits,
-                             fast_points=config.rank_points, fast_refine_iters=0, fast_final_iters=0)  # fmt: skip
-            fits = [align_reset(tool, observation, sample, coarse).fit_cost for sample in samples_m]
+                             fast_points=config.rank_points, fast_icp_iters=config.rank_icp_iters, fast_refine_iters=0,
+                             fast_final_iters=0)  # fmt: skip
+            heads_m = (heads * radius + centre).numpy()
+            fits = [align_reset(tool, observation, head, coarse).fit_cost for head in heads_m]
             best = int(np.argmin(fits[:K]))
             if V == 2 and min(fits[K:]) < fits[best] - config.frame_fit_margin_m:  # clearly the better frame
                 best = K + int(np.argmin(fits[K:]))
-        reset = align_reset(tool, observation, samples_m[best], pose_config, rotation_hint=hint)
+        lap("reset_align_s")
+        with torch.no_grad():
+            rest = net.flow_reset(x0[best : best + 1, split:], condition[best : best + 1], config.sampling_steps)
+            sample = torch.cat([heads[best : best + 1], rest], 1)
+        lap("reset_generate_s")
+        reset = align_reset(tool, observation, (sample[0] * radius + centre).numpy(), pose_config, rotation_hint=hint)
         lap("reset_align_s")
 
         with torch.no_grad():
@@ -175,7 +187,7 @@ class ToolGenPlanner:
                 placed = resample(tool, model.generated_points, rng) @ reset.pose[:3, :3].T + reset.pose[:3, 3]
                 start = to_model(torch.from_numpy(placed.astype(np.float32))[None], centre, radius)
             else:
-                start = samples[best : best + 1]
+                start = sample
             moved = apply_motions(flows_to_motions(start, net.path_flows(dough, start, goal_t)), start)[0]
             generated = (torch.cat([start, moved]) * radius + centre).numpy()
             lap("path_generate_s")

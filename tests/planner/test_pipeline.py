@@ -60,7 +60,7 @@ def test_reset_pose_does_not_depend_on_the_tool_frame(planner):
     a = tool_points_in_world(base.reset_pose, scene["tool"])
     b = tool_points_in_world(other.reset_pose, moved)
     # Every point within 2 mm, the perception's voxel: the networks see the tool resampled in its own frame, so
-    # the reset moves by about a millimetre (the weights of 2026-12-23: 0.85 mm, of 2026-12-22: 1.1-1.4 mm).
+    # the reset moves by up to about a millimetre (measured 0.33 mm; 0.85-1.4 mm with earlier weights and settings).
     assert np.linalg.norm(a - b, axis=1).max() < 0.002
 
 
@@ -98,7 +98,7 @@ def test_a_ladle_whose_canonical_frame_flips_is_planned_to_the_same_reset(planne
         return (cKDTree(a).query(b)[0].mean() + cKDTree(b).query(a)[0].mean()) / 2
 
     assert reset_gap_m(planner.config) < 0.007  # measured 4.3 mm (the mirror image is 2.6 mm off the ladle)
-    assert reset_gap_m(replace(planner.config, frame_skew_min=0.0)) > 0.01  # one frame: 16.7 mm
+    assert reset_gap_m(replace(planner.config, frame_skew_min=0.0)) > 0.01  # one frame: 14.4 mm
 
 
 def test_scorer_picks_each_tasks_training_tool(planner):
