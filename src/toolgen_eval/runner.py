@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import statistics
 import sys
+from dataclasses import asdict
 from pathlib import Path
 
 from toolgen_common.progress import Progress
@@ -137,6 +138,15 @@ def _weights_identity(path: str | Path) -> dict:
     return {"path": str(path), "sha256": digest}
 
 
+def planner_identity() -> dict:
+    """The ToolGen planner's settings that shape its plans (PlannerConfig less the weights, which are identified by
+    their digest, the thread count, and reset_samples, which EvalConfig sets)."""
+    from toolgen_planner.config import PlannerConfig
+
+    settings = asdict(PlannerConfig(weights=""))
+    return {k: v for k, v in settings.items() if k not in ("weights", "threads", "reset_samples")}
+
+
 def _episode_identity(settings: dict) -> dict:
     """What an episode's result depends on: the configuration less the fields that only select episodes, and the
     weights by their digests (a results folder resumes in another checkout), by their paths only when missing."""
@@ -187,11 +197,13 @@ def evaluate(methods, settings, tasks, out_dir, config: EvalConfig | None = None
 
     identity = {"weights": _weights_identity(weights or default_weights()),
                 "baseline_weights": _weights_identity(baseline_weights or default_baseline_weights()),
-                "simulator": sim_config(config.profile).describe()}  # fmt: skip
+                "simulator": sim_config(config.profile).describe(), "planner": planner_identity()}  # fmt: skip
     recorded, settings_now = out / "config.json", {"config": vars(config), **identity}
-    if recorded.is_file() and _episode_identity(json.loads(recorded.read_text())) != _episode_identity(settings_now):
-        raise ValueError(f"{out} holds episodes of another configuration ({recorded}); use another --out")
-    recorded.write_text(json.dumps(settings_now, indent=1) + "\n")
+    if not (report_only and recorded.is_file()):  # a report changes no episode, and keeps the record as it is
+        before = _episode_identity(json.loads(recorded.read_text())) if recorded.is_file() else None
+        if before is not None and before != _episode_identity(settings_now):
+            raise ValueError(f"{out} holds episodes of another configuration ({recorded}); use another --out")
+        recorded.write_text(json.dumps(settings_now, indent=1) + "\n")
     specs = plan_episodes(methods, settings, tasks, config, tool_meshes)
     done = finished(log)
     todo = [] if report_only else [s for s in specs if s.key not in done]

@@ -203,6 +203,26 @@ def test_report_only_summarises_a_stopped_run_without_running_episodes(tmp_path)
     assert "0.70 ± 0.10 (2)" in (tmp_path / "table.md").read_text()
 
 
+def test_a_folder_of_another_planner_is_refused_but_still_reported(tmp_path):
+    from toolgen_eval.config import EvalConfig
+    from toolgen_eval.runner import evaluate
+
+    row = {"method": "toolgen", "setting": "novel", "task": "roll", "goal_seed": 9, "plan_s": 1.0, "tool": "pin_slim",
+           "normalized_chamfer_decrease": 0.6}  # fmt: skip
+    (tmp_path / "episodes.jsonl").write_text(json.dumps(row) + "\n")
+    config = EvalConfig(goals_per_tool=10)
+    evaluate(["toolgen"], ["novel"], ["roll"], tmp_path, config, report_only=True)  # records this configuration
+    record = json.loads((tmp_path / "config.json").read_text())
+    assert record["planner"]["sampling_steps"] >= 1
+    record["planner"]["sampling_steps"] += 5  # episodes planned with other G_reset steps
+    (tmp_path / "config.json").write_text(json.dumps(record))
+    with pytest.raises(ValueError, match="another configuration"):
+        evaluate(["toolgen"], ["novel"], ["roll"], tmp_path, config)
+    summary = evaluate(["toolgen"], ["novel"], ["roll"], tmp_path, config, report_only=True)
+    assert summary["summary"]["toolgen/novel/roll"]["episodes"] == 1
+    assert json.loads((tmp_path / "config.json").read_text()) == record  # the record of the episodes stays
+
+
 def test_ray_address_runs_each_episode_as_a_ray_task(tmp_path, monkeypatch):
     # Starting a real Ray probes addresses off this machine (the `ray` marker), so a stand-in records what the
     # harness asks of Ray; the episodes themselves are the harness's own stand-in too (no simulation here).
