@@ -90,7 +90,8 @@ class PlannerConfig:
     # rank_icp_iters iterations on rank_points points of each sample's first rank_generated_points (only the kept
     # sample is generated in full); the best is then aligned in full. On the example scenes (4 tasks x 4 seeds)
     # against 16 starts, 20 iterations and whole samples: the same sample kept in 13 of 16 plans, J_reset of the
-    # kept one +0.1 mm (3.10 -> 3.22 mm), the ranking 2.5x faster.
+    # kept one +0.1 mm (3.10 -> 3.22 mm); with 5 Heun steps, `toolgen bench plan` reset_align_s 0.98-1.18 ->
+    # 0.76-0.87 s and reset_generate_s 0.46-0.55 -> 0.14-0.16 s (three alternating pairs, 2026-12-23).
     rank_inits: int = 4
     rank_icp_iters: int = 10
     rank_points: int = 100
