@@ -8,7 +8,7 @@ import sys
 
 from toolgen_perception.bags import recording_info
 
-NCD_FLOOR = 0.6  # measured 0.81-0.90, 0.874 (the scripted roll scores 0.90); a broken frame or plan scores ~0
+NCD_FLOOR = 0.6  # measured 0.81-0.90, 0.874, 0.904 (the scripted roll scores 0.90); a broken frame or plan scores ~0
 
 
 def test_run_task_rolls_the_dough_from_the_cameras_through_toolgen_and_the_arm(tmp_path):
