@@ -175,9 +175,10 @@ class ToolGenPlanner:
             if V == 2 and min(fits[K:]) < fits[best] - config.frame_fit_margin_m:  # clearly the better frame
                 best = K + int(np.argmin(fits[K:]))
         lap("reset_align_s")
-        with torch.no_grad():
+        sample = heads[best : best + 1]
+        if split < x0.shape[1]:  # flow_reset runs without autograd
             rest = net.flow_reset(x0[best : best + 1, split:], condition[best : best + 1], config.sampling_steps)
-            sample = torch.cat([heads[best : best + 1], rest], 1)
+            sample = torch.cat([sample, rest], 1)
         lap("reset_generate_s")
         reset = align_reset(tool, observation, (sample[0] * radius + centre).numpy(), pose_config, rotation_hint=hint)
         lap("reset_align_s")
