@@ -147,6 +147,7 @@ class DoughSim:
         if s.warm_svd:  # F = I: any rotation diagonalises it
             s.V_warm.from_numpy(np.broadcast_to(np.eye(3, dtype=np.float32), (self.B, N, 3, 3)).copy())
         s.p_vol.from_numpy(np.array([sc.volume_m3 / N for sc in scenes], np.float32))
+        s.reset_split()
         sdf = np.zeros((self.B, s.R, s.R, s.R), np.float32)
         lo_t, spacing, friction = np.zeros((self.B, 3), np.float32), np.ones((self.B, 3), np.float32), np.zeros(self.B)
         for b, sc in enumerate(scenes):

@@ -187,7 +187,15 @@ class MPMSolver:
         self.stats = ti.field(ti.f32, shape=(B, 2))  # max speed, non-finite count
         # The substep's grid cells: [box[d, 0], box[d, 1]) per axis d, over every environment.
         self.box = ti.field(ti.i32, shape=(3, 2))
-        self.env_box = ti.Vector.field(3, ti.i32, shape=(B, 2))
+        # P2G runs a task per environment; where that leaves CPU threads idle (B not a multiple of their number),
+        # each environment's scatter is split in three parts (p2g_by_env), two of them in parallel.
+        self.split_scatter = B % ti.lang.impl.current_cfg().cpu_max_num_threads != 0
+        self.part_box = ti.Vector.field(3, ti.i32, shape=(B, 3, 2))  # the cells each part wrote: [lo, hi)
+        if self.split_scatter:
+            self.split = ti.Vector.field(2, ti.i32, shape=B)  # the plane between parts 0 and 1: axis, node index
+            self.part_list = ti.field(ti.i32, shape=(B, 3, N + 1))  # particle indices per part, then part_count
+            self.part_count = ti.field(ti.i32, shape=(B, 3))
+            self.base = ti.Vector.field(3, ti.i32, shape=(B, N))  # each particle's stencil base at this scatter
         if n_checkpoints:  # the state at the start of every env step of a differentiable rollout
             self.ckpt_x = ti.field(vec, shape=(B, n_checkpoints, N))
             self.ckpt_v = ti.field(vec, shape=(B, n_checkpoints, N))
@@ -221,14 +229,18 @@ class MPMSolver:
             # stale values from an earlier substep or episode would make rollouts depend on history.
             self.grid_v_out[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
 
-    @ti.kernel
-    def clear_box(self):
+    @ti.func
+    def clear_box_loop(self):
         """clear_grid on the cells the last substep wrote (box): the grid is zero again everywhere."""
         for b, i, j in ti.ndrange(self.B, (self.box[0, 0], self.box[0, 1]), (self.box[1, 0], self.box[1, 1])):
             for k in range(self.box[2, 0], self.box[2, 1]):
                 self.grid_v_in[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
                 self.grid_m[b, i, j, k] = 0.0
                 self.grid_v_out[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
+
+    @ti.kernel
+    def clear_box(self):
+        self.clear_box_loop()
 
     @ti.kernel
     def clear_box_grad(self):
@@ -348,8 +360,8 @@ class MPMSolver:
             self.F[b, f_out, p] = F_new
             self.affine[b, p] = affine
 
-    @ti.kernel
-    def particle_update(self, f_in: ti.i32, f_out: ti.i32):
+    @ti.func
+    def particle_update_loop(self, f_in, f_out):
         """trial_strain, svd and stress in one pass, without their scratch fields (the reverse pass recomputes
         those with the three kernels); the warm-started SVD where the solver has one (V_warm)."""
         for b, p in ti.ndrange(self.B, self.N):
@@ -365,14 +377,36 @@ class MPMSolver:
             self.F[b, f_out, p] = F_new
             self.affine[b, p] = affine
 
+    @ti.kernel
+    def clear_and_update_particles(self, f_in: ti.i32, f_out: ti.i32):
+        """A forward substep's first launch: clear_box, then the particle update."""
+        self.clear_box_loop()
+        self.particle_update_loop(f_in, f_out)
+
     @ti.func
-    def p2g_particle(self, b, p, f_in, origin):
-        p_mass = self.p_vol[b] * self.density
+    def grid_base(self, b, p, f_in, origin):
+        """A particle's position in grid units and the lowest node of its 3^3 stencil."""
         xg = (self.x[b, f_in, p] - origin) * self.inv_dx
-        base = ti.cast(ti.floor(xg - 0.5), ti.i32)
+        return xg, ti.cast(ti.floor(xg - 0.5), ti.i32)
+
+    @ti.func
+    def scatter(self, b, p, f_in, xg, base, atomic: ti.template()):
+        """Add a particle's mass and APIC momentum to its 3^3 stencil (quadratic B-spline weights)."""
+        p_mass = self.p_vol[b] * self.density
+        momentum, affine = p_mass * self.v[b, f_in, p], self.affine[b, p]
         fx = xg - ti.cast(base, ti.f32)
         w = [0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1) ** 2, 0.5 * (fx - 0.5) ** 2]
-        return base, fx, w, p_mass, p_mass * self.v[b, f_in, p], self.affine[b, p]
+        for i, j, k in ti.static(ti.ndrange(3, 3, 3)):
+            offset = ti.Vector([i, j, k])
+            weight = w[i][0] * w[j][1] * w[k][2]
+            dpos = (ti.cast(offset, ti.f32) - fx) * self.dx
+            node = base + offset
+            if ti.static(atomic):
+                self.grid_v_in[b, node] += weight * (momentum + affine @ dpos)
+                self.grid_m[b, node] += weight * p_mass
+            else:
+                self.grid_v_in[b, node] = self.grid_v_in[b, node] + weight * (momentum + affine @ dpos)
+                self.grid_m[b, node] = self.grid_m[b, node] + weight * p_mass
 
     @ti.kernel
     def p2g(self, f_in: ti.i32):
@@ -380,35 +414,78 @@ class MPMSolver:
         run p2g_by_env."""
         for b, p in ti.ndrange(self.B, self.N):
             origin = ti.Vector([self.origin[0], self.origin[1], self.origin[2]])
-            base, fx, w, p_mass, momentum, affine = self.p2g_particle(b, p, f_in, origin)
-            for i, j, k in ti.static(ti.ndrange(3, 3, 3)):
-                offset = ti.Vector([i, j, k])
-                weight = w[i][0] * w[j][1] * w[k][2]
-                dpos = (ti.cast(offset, ti.f32) - fx) * self.dx
-                self.grid_v_in[b, base + offset] += weight * (momentum + affine @ dpos)
-                self.grid_m[b, base + offset] += weight * p_mass
+            xg, base = self.grid_base(b, p, f_in, origin)
+            self.scatter(b, p, f_in, xg, base, True)
+
+    @ti.func
+    def sort_into_parts(self, b, f_in):
+        """Environment b's particles by the part of its scatter they fall in (part_list, part_count): 0, whose
+        stencils lie below the split plane (split[b]: axis, node index), 1, at or above it, 2, across it; with
+        each particle's stencil base (base). Branch-free: a particle's side is as good as random."""
+        origin = ti.Vector([self.origin[0], self.origin[1], self.origin[2]])
+        axis, cut = self.split[b][0], self.split[b][1]
+        counts = ti.Vector([0, 0, 0])
+        for p in range(self.N):
+            base = self.grid_base(b, p, f_in, origin)[1]
+            self.base[b, p] = base
+            first = ti.select(axis == 0, base[0], ti.select(axis == 1, base[1], base[2]))
+            side = ti.select(first + 2 < cut, 0, ti.select(first >= cut, 1, 2))
+            for part in ti.static(range(3)):
+                self.part_list[b, part, counts[part]] = p
+                counts[part] += ti.cast(side == part, ti.i32)
+        for part in ti.static(range(3)):
+            self.part_count[b, part] = counts[part]
+
+    @ti.func
+    def scatter_part(self, b, part, f_in):
+        """Scatter part `part` of environment b's particles with plain stores (all of them where the scatter is not
+        split); record its cells in part_box."""
+        origin = ti.Vector([self.origin[0], self.origin[1], self.origin[2]])
+        lo, hi = ti.Vector([self.n, self.n, self.n]), ti.Vector([0, 0, 0])
+        count = self.N
+        if ti.static(self.split_scatter):
+            count = self.part_count[b, part]
+        for t in range(count):
+            p, base = t, ti.Vector([0, 0, 0])
+            if ti.static(self.split_scatter):
+                p = self.part_list[b, part, t]
+                base = self.base[b, p]
+            else:
+                base = self.grid_base(b, p, f_in, origin)[1]
+            lo, hi = ti.min(lo, base), ti.max(hi, base + 3)
+            self.scatter(b, p, f_in, (self.x[b, f_in, p] - origin) * self.inv_dx, base, False)
+        self.part_box[b, part, 0], self.part_box[b, part, 1] = lo, hi
 
     @ti.kernel
-    def p2g_by_env(self, f_in: ti.i32):
-        """The same scatter, one thread per environment and plain stores (no atomics): several times
-        faster on a CPU, where float atomics are compare-and-swap loops. Records each environment's cells."""
-        origin = ti.Vector([self.origin[0], self.origin[1], self.origin[2]])
-        for spread in range(self.B * CPU_SPREAD):
-            if spread % CPU_SPREAD:
-                continue
-            b = spread // CPU_SPREAD
-            lo, hi = ti.Vector([self.n, self.n, self.n]), ti.Vector([0, 0, 0])
-            for p in range(self.N):
-                base, fx, w, p_mass, momentum, affine = self.p2g_particle(b, p, f_in, origin)
-                lo, hi = ti.min(lo, base), ti.max(hi, base + 3)
-                for i, j, k in ti.static(ti.ndrange(3, 3, 3)):
-                    offset = ti.Vector([i, j, k])
-                    weight = w[i][0] * w[j][1] * w[k][2]
-                    dpos = (ti.cast(offset, ti.f32) - fx) * self.dx
-                    node = base + offset
-                    self.grid_v_in[b, node] = self.grid_v_in[b, node] + weight * (momentum + affine @ dpos)
-                    self.grid_m[b, node] = self.grid_m[b, node] + weight * p_mass
-            self.env_box[b, 0], self.env_box[b, 1] = lo, hi
+    def p2g_phase(self, f_in: ti.i32, phase: ti.i32):
+        """Split: phase 0 sorts each environment's particles into parts (a task per environment), then scatters
+        parts 0 and 1 (two tasks per environment: their stencils share no node); phase 1 scatters part 2. Not
+        split: phase 0 scatters each environment whole (a task per environment). One kernel for both phases
+        keeps one copy of the scatter to compile (4 s each)."""
+        tasks_per_env = 1
+        if ti.static(self.split_scatter):
+            tasks_per_env = 2 - phase
+            for spread in range(self.B * CPU_SPREAD * (1 - phase)):
+                if spread % CPU_SPREAD == 0:
+                    self.sort_into_parts(spread // CPU_SPREAD, f_in)
+        for spread in range(self.B * CPU_SPREAD * tasks_per_env):
+            if spread % CPU_SPREAD == 0:
+                task = spread // CPU_SPREAD
+                self.scatter_part(task // tasks_per_env, task % tasks_per_env + 2 * phase, f_in)
+
+    def reset_split(self) -> None:
+        """Forget the split planes (the first scatter after it keeps each environment in part 1): planes left by an
+        earlier episode would change the order of the grid's sums, and so a rollout's rounding, with its history."""
+        if self.split_scatter:
+            self.split.fill(0)
+
+    def p2g_by_env(self, f_in: int) -> None:
+        """The scatter with plain stores (no atomics), several times faster on a CPU, where float atomics are
+        compare-and-swap loops: a task per environment, or, split (split_scatter), its particles on either side of
+        its split plane in parallel, then those whose stencils cross it."""
+        self.p2g_phase(f_in, 0)
+        if self.split_scatter:
+            self.p2g_phase(f_in, 1)
 
     @ti.func
     def sdf_lookup(self, b, local):
@@ -488,23 +565,48 @@ class MPMSolver:
         for b, i, j, k in self.grid_m:
             self.grid_node(b, i, j, k, slot)
 
-    @ti.kernel
-    def update_box(self):
-        """box = the union of env_box, the cells this substep's p2g_by_env wrote."""
+    @ti.func
+    def update_box_loop(self):
+        """box = the union of the cells this substep's p2g_by_env wrote (part_box); each environment's split plane
+        for the next substep: across its cells' longest side, in the middle."""
         for d in ti.static(range(3)):
             self.box[d, 0], self.box[d, 1] = self.n, 0
         ti.loop_config(serialize=True)  # B is small; a parallel loop would race on box
         for b in range(self.B):
+            lo, hi = ti.Vector([self.n, self.n, self.n]), ti.Vector([0, 0, 0])
+            for part in ti.static(range(3 if self.split_scatter else 1)):
+                lo, hi = ti.min(lo, self.part_box[b, part, 0]), ti.max(hi, self.part_box[b, part, 1])
             for d in ti.static(range(3)):
-                self.box[d, 0] = ti.min(self.box[d, 0], self.env_box[b, 0][d])
-                self.box[d, 1] = ti.max(self.box[d, 1], self.env_box[b, 1][d])
+                self.box[d, 0] = ti.min(self.box[d, 0], lo[d])
+                self.box[d, 1] = ti.max(self.box[d, 1], hi[d])
+            if ti.static(self.split_scatter):
+                size = hi - lo
+                axis = ti.select(size[0] >= ti.max(size[1], size[2]), 0, ti.select(size[1] >= size[2], 1, 2))
+                middle = (lo + hi) // 2
+                self.split[b] = ti.Vector(
+                    [axis, ti.select(axis == 0, middle[0], ti.select(axis == 1, middle[1], middle[2]))]
+                )
 
     @ti.kernel
-    def grid_op_box(self, slot: ti.i32):
+    def update_box(self):
+        self.update_box_loop()
+
+    @ti.func
+    def grid_op_box_loop(self, slot):
         """grid_op on the cells in box (the grid is zero elsewhere); differentiable."""
         for b, i, j in ti.ndrange(self.B, (self.box[0, 0], self.box[0, 1]), (self.box[1, 0], self.box[1, 1])):
             for k in range(self.box[2, 0], self.box[2, 1]):
                 self.grid_node(b, i, j, k, slot)
+
+    @ti.kernel
+    def grid_op_box(self, slot: ti.i32):
+        self.grid_op_box_loop(slot)
+
+    @ti.kernel
+    def update_grid(self, slot: ti.i32):
+        """A forward substep's grid launch: update_box, then grid_op_box."""
+        self.update_box_loop()
+        self.grid_op_box_loop(slot)
 
     @ti.kernel
     def g2p(self, f_in: ti.i32, f_out: ti.i32):
@@ -595,11 +697,10 @@ class MPMSolver:
 
     # ---- one substep ------------------------------------------------------------------------------
     def substep(self, f_in: int, f_out: int, slot: int) -> None:
-        self.clear_box()
-        self.particle_update(f_in, f_out)
+        """Five kernel launches (each costs 60-90 us of Python here, so stages share them)."""
+        self.clear_and_update_particles(f_in, f_out)
         self.p2g_by_env(f_in)
-        self.update_box()
-        self.grid_op_box(slot)
+        self.update_grid(slot)
         self.g2p(f_in, f_out)
 
     def substep_grad(self, f_in: int, f_out: int, slot: int) -> None:

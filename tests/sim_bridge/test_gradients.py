@@ -110,11 +110,9 @@ def test_the_written_out_g2p_adjoint_equals_taichis():
     sim.reset([Scene(particles, 0.06 * 0.06 * 0.03, pin, np.array([0, 0, 0.035, 0, 0, 0, 1.0]))])
     sim.differentiable_rollout(torch.tensor([[[0.001, 0.001, -0.0035, 0.0, 0.02, 0.0]]], dtype=torch.float64))
     s, f = sim.solver, 4
-    s.clear_box()
-    s.particle_update(f, f + 1)
+    s.clear_and_update_particles(f, f + 1)
     s.p2g_by_env(f)
-    s.update_box()
-    s.grid_op_box(f)
+    s.update_grid(f)
     assert np.abs(s.grid_v_out.to_numpy()).max() > 0.01  # the grid moves
     seeds = {field: rng.normal(size=field.grad.to_numpy().shape).astype(np.float32) for field in (s.x, s.v, s.C)}
 

@@ -264,7 +264,7 @@ def test_the_forward_substep_on_the_particles_cells_equals_the_whole_grid_subste
         field.from_numpy(values)
     s.V_warm.from_numpy(warm_start)
     s.clear_grid()
-    s.particle_update(f, 1 - f)
+    s.clear_and_update_particles(f, 1 - f)
     s.p2g_by_env(f)
     s.grid_op(0)
     s.g2p(f, 1 - f)
@@ -272,3 +272,31 @@ def test_the_forward_substep_on_the_particles_cells_equals_the_whole_grid_subste
     for a, b in zip(boxed, whole, strict=True):
         assert np.array_equal(a, b)
     assert not np.array_equal(boxed[0], state[s.x][:, f])  # the substep did move the dough
+
+
+def test_the_split_scatter_of_one_environment_equals_the_atomic_scatter(DoughSim):
+    # With more CPU threads than environments, P2G splits each environment's particles at a plane and scatters the
+    # two sides in parallel, then the particles whose stencils cross the plane: the grid must be the one that
+    # Taichi's atomic scatter of all particles gives, and the sides must share the work.
+    scene, instance = roll_scene()
+    sim = DoughSim(CONFIG, 1)
+    s = sim.solver
+    if not s.split_scatter:
+        pytest.skip("one CPU thread: the scatter is not split")
+    sim.reset([scene], settle_steps=1)
+    for action in scripted_actions(instance)[:4]:  # pressing into the dough
+        sim.step(action[None])
+    f = sim.frame
+    s.clear_grid()
+    s.clear_and_update_particles(f, 1 - f)
+    s.p2g_by_env(f)
+    split = [s.grid_m.to_numpy(), s.grid_v_in.to_numpy()]
+    s.clear_grid()
+    s.p2g(f)
+    atomic = [s.grid_m.to_numpy(), s.grid_v_in.to_numpy()]
+    for ours, reference in zip(split, atomic, strict=True):
+        assert np.abs(reference).max() > 0
+        assert np.abs(ours - reference).max() <= 1e-5 * np.abs(reference).max()
+    counts = s.part_count.to_numpy()[0]
+    assert counts.sum() == CONFIG.n_particles
+    assert min(counts[:2]) > 0.3 * CONFIG.n_particles and counts[2] < 0.3 * CONFIG.n_particles
