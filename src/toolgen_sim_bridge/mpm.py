@@ -187,9 +187,11 @@ class MPMSolver:
         self.stats = ti.field(ti.f32, shape=(B, 2))  # max speed, non-finite count
         # The substep's grid cells: [box[d, 0], box[d, 1]) per axis d, over every environment.
         self.box = ti.field(ti.i32, shape=(3, 2))
-        # P2G runs a task per environment; where that leaves CPU threads idle (B not a multiple of their number),
-        # each environment's scatter is split in three parts (p2g_by_env), two of them in parallel.
-        self.split_scatter = B % ti.lang.impl.current_cfg().cpu_max_num_threads != 0
+        # P2G runs a task per environment, which leaves one of two CPU threads idle where B is odd (every episode of
+        # the evaluation and the closed loop has B = 1): there each environment's scatter is split in three parts
+        # (p2g_by_env), two of them in parallel. Decided by B alone, not by the thread count, so that a rollout
+        # rounds the same in one process with two threads as in two worker processes with one each.
+        self.split_scatter = B % 2 == 1
         self.part_box = ti.Vector.field(3, ti.i32, shape=(B, 3, 2))  # the cells each part wrote: [lo, hi)
         if self.split_scatter:
             self.split = ti.Vector.field(2, ti.i32, shape=B)  # the plane between parts 0 and 1: axis, node index

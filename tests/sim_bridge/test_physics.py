@@ -275,14 +275,13 @@ def test_the_forward_substep_on_the_particles_cells_equals_the_whole_grid_subste
 
 
 def test_the_split_scatter_of_one_environment_equals_the_atomic_scatter(DoughSim):
-    # With more CPU threads than environments, P2G splits each environment's particles at a plane and scatters the
-    # two sides in parallel, then the particles whose stencils cross the plane: the grid must be the one that
-    # Taichi's atomic scatter of all particles gives, and the sides must share the work.
+    # For an odd number of environments, P2G splits each environment's particles at a plane and scatters the two
+    # sides in parallel, then the particles whose stencils cross the plane: the grid must be the one that Taichi's
+    # atomic scatter of all particles gives, and the sides must share the work.
     scene, instance = roll_scene()
     sim = DoughSim(CONFIG, 1)
     s = sim.solver
-    if not s.split_scatter:
-        pytest.skip("one CPU thread: the scatter is not split")
+    assert s.split_scatter and not DoughSim(CONFIG, 2).solver.split_scatter
     sim.reset([scene], settle_steps=1)
     for action in scripted_actions(instance)[:4]:  # pressing into the dough
         sim.step(action[None])
