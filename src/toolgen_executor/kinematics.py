@@ -97,7 +97,8 @@ class PandaKinematics(PandaModel):
         the waypoints, the converged solution closest to the previous waypoint's is taken (so consecutive
         solutions stay on one branch). Waypoints without such a solution, or whose closest one moves a joint by
         more than `max_step_rad` from the previous waypoint's, are re-solved seeded from that solution. Last,
-        joints near a limit are moved away from it in the null space (`away_from_limits`).
+        a path that still jumps is walked back from the jump (`_rejoin_branch`), and joints near a limit are moved
+        away from it in the null space (`away_from_limits`).
         Solutions respect the joint limits. Never clips silently: check `reachable`, or use `solve_ik_strict`.
         Waypoints are solved IK_CHUNK at a time; `should_stop()` is asked before each chunk and each retry, and
         True raises PlanningStopped.
@@ -130,6 +131,7 @@ class PandaKinematics(PandaModel):
             distance = np.linalg.norm(candidates - previous, axis=1) + np.where(ok, 0.0, 1e6)
             chosen[i] = candidates[int(np.argmin(distance))]
             previous = chosen[i]
+        chosen = self._rejoin_branch(chosen, targets, seeds - q_seed, config, should_stop)
         chosen = self.away_from_limits(chosen, targets, config)
         position, rotation = self.pose_errors(chosen, targets)
         reachable = (
@@ -138,6 +140,27 @@ class PandaKinematics(PandaModel):
             & within_limits(chosen)
         )
         return IKResult(q=chosen, position_error=position, rotation_error=rotation, reachable=reachable)
+
+    def _rejoin_branch(self, q, targets, offsets, config: IKConfig, should_stop) -> np.ndarray:
+        """Where the walk still jumps between waypoints (more than max_step_rad), its branch ran out: a joint at
+        its limit (a Cut's wrist at joint 6's, whose reset pose the start's branch reaches). Walk back from the
+        waypoint after the last jump, each waypoint re-solved from the one after it (seeds: `offsets` around it),
+        so that the path before the jump joins the branch that continues; the approach from the start to
+        waypoint 0 is free. Kept only if that walk makes no jump."""
+        steps = np.abs(np.diff(q, axis=0)).max(1)
+        if not (steps > config.max_step_rad).any():
+            return q
+        rejoined = q.copy()
+        for i in range(int(np.flatnonzero(steps > config.max_step_rad)[-1]), -1, -1):
+            check_stop(should_stop)
+            after = rejoined[i + 1]
+            local, ok = self._solve(targets[i : i + 1], np.vstack([after, offsets + after]), config)
+            candidates, ok = local[0], ok[0] & within_limits(local[0])
+            if not ok.any() or self._step(candidates, ok, after) > config.max_step_rad:
+                return q
+            distance = np.linalg.norm(candidates - after, axis=1) + np.where(ok, 0.0, 1e6)
+            rejoined[i] = candidates[int(np.argmin(distance))]
+        return rejoined
 
     def away_from_limits(self, q: np.ndarray, targets: np.ndarray, config: IKConfig) -> np.ndarray:
         """Move joints closer than `limit_margin_rad` to a limit back towards it in the arm's null space, keeping

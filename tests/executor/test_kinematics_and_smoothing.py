@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -61,6 +63,20 @@ def test_ik_keeps_the_branch_past_a_singularity(kin):
     assert np.abs(np.diff(result.q, axis=0)).max() < 0.3
     jumping = kin.solve_ik(kin.fk(q_path), q_start, IKConfig(max_step_rad=10.0))  # the check matters here
     assert np.abs(np.diff(jumping.q, axis=0)).max() > 1.0
+
+
+def test_ik_rejoins_the_branch_that_continues_where_a_wrist_reaches_its_limit(kin):
+    # The flange poses of a closed-loop Cut plan (run-task seed 1) and the arm's start: walked from the start's
+    # branch, joint 6 sits 0.02 rad under its limit at waypoint 2, and waypoint 3 had to jump 2.8 rad to another
+    # branch (the executor refused the plan: its smoothed motion left the path by 155 mm). The path before the jump
+    # is re-walked from it onto the branch that continues; the approach to waypoint 0 takes the turn instead.
+    data = np.load(Path(__file__).parent / "data" / "cut_wrist_at_limit.npz")
+    result = kin.solve_ik(data["targets"], data["q_start"])
+    assert result.reachable.all()
+    assert np.abs(np.diff(result.q, axis=0)).max() < IKConfig().max_step_rad
+    # The flange poses as the tool poses (the dough frame at the base, the tool at the flange): raises on a limit
+    # violation or a path deviation.
+    TrajectoryPlanner().plan(data["targets"], np.eye(4), np.eye(4), data["q_start"])
 
 
 def test_ik_moves_joints_pinned_at_a_limit_back_in_the_null_space(kin):
