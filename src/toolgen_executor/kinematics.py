@@ -85,10 +85,15 @@ class PandaKinematics(PandaModel):
         return solution.solutions.numpy(), solution.converged.numpy()  # (N, S, 7), (N, S)
 
     @staticmethod
-    def _step(candidates: np.ndarray, ok: np.ndarray, previous: np.ndarray) -> float:
-        """Largest joint move [rad] to the converged candidate closest to `previous`."""
+    def _closest(candidates: np.ndarray, ok: np.ndarray, previous: np.ndarray) -> np.ndarray:
+        """The converged candidate closest to `previous`; when none converged, the closest attempt."""
         distance = np.linalg.norm(candidates - previous, axis=1) + np.where(ok, 0.0, 1e6)
-        return float(np.abs(candidates[int(np.argmin(distance))] - previous).max())
+        return candidates[int(np.argmin(distance))]
+
+    @classmethod
+    def _step(cls, candidates: np.ndarray, ok: np.ndarray, previous: np.ndarray) -> float:
+        """Largest joint move [rad] to the converged candidate closest to `previous`."""
+        return float(np.abs(cls._closest(candidates, ok, previous) - previous).max())
 
     def solve_ik(self, targets, q_seed, config: IKConfig | None = None, should_stop=None) -> IKResult:
         """Joint solutions for end-link poses `targets` (N, 4, 4) in panda_link0, in order.
@@ -127,10 +132,7 @@ class PandaKinematics(PandaModel):
                 )
                 candidates = np.vstack([candidates, local[0]])
                 ok = np.concatenate([ok, local_ok[0] & within_limits(local[0])])
-            # Closest converged solution; when none converged, the closest attempt (reported unreachable).
-            distance = np.linalg.norm(candidates - previous, axis=1) + np.where(ok, 0.0, 1e6)
-            chosen[i] = candidates[int(np.argmin(distance))]
-            previous = chosen[i]
+            chosen[i] = previous = self._closest(candidates, ok, previous)  # none converged: reported unreachable
         chosen = self._rejoin_branch(chosen, targets, seeds - q_seed, config, should_stop)
         chosen = self.away_from_limits(chosen, targets, config)
         position, rotation = self.pose_errors(chosen, targets)
@@ -155,11 +157,10 @@ class PandaKinematics(PandaModel):
             check_stop(should_stop)
             after = rejoined[i + 1]
             local, ok = self._solve(targets[i : i + 1], np.vstack([after, offsets + after]), config)
-            candidates, ok = local[0], ok[0] & within_limits(local[0])
-            if not ok.any() or self._step(candidates, ok, after) > config.max_step_rad:
+            ok = ok[0] & within_limits(local[0])
+            rejoined[i] = self._closest(local[0], ok, after)
+            if not ok.any() or np.abs(rejoined[i] - after).max() > config.max_step_rad:
                 return q
-            distance = np.linalg.norm(candidates - after, axis=1) + np.where(ok, 0.0, 1e6)
-            rejoined[i] = candidates[int(np.argmin(distance))]
         return rejoined
 
     def away_from_limits(self, q: np.ndarray, targets: np.ndarray, config: IKConfig) -> np.ndarray:

@@ -617,8 +617,7 @@ class MPMSolver:
             origin = ti.Vector([self.origin[0], self.origin[1], self.origin[2]])
             lo = origin + self.dx
             hi = origin + (self.n - 3) * self.dx
-            xg = (self.x[b, f_in, p] - origin) * self.inv_dx
-            base = ti.cast(ti.floor(xg - 0.5), ti.i32)
+            xg, base = self.grid_base(b, p, f_in, origin)
             fx = xg - ti.cast(base, ti.f32)
             w = [0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1) ** 2, 0.5 * (fx - 0.5) ** 2]
             # C = 4/dx sum_node w v (node - fx)^T: the sums of w v times each node offset (0, 1 or 2: added that
@@ -651,8 +650,7 @@ class MPMSolver:
                 continue
             b = spread // CPU_SPREAD
             for p in range(self.N):
-                xg = (self.x[b, f_in, p] - origin) * self.inv_dx
-                base = ti.cast(ti.floor(xg - 0.5), ti.i32)
+                xg, base = self.grid_base(b, p, f_in, origin)
                 fx = xg - ti.cast(base, ti.f32)
                 w = [0.5 * (1.5 - fx) ** 2, 0.75 - (fx - 1) ** 2, 0.5 * (fx - 0.5) ** 2]
                 dw = [fx - 1.5, -2.0 * (fx - 1.0), fx - 0.5]  # d w / d fx, per axis
@@ -699,7 +697,8 @@ class MPMSolver:
 
     # ---- one substep ------------------------------------------------------------------------------
     def substep(self, f_in: int, f_out: int, slot: int) -> None:
-        """Five kernel launches (each costs 60-90 us of Python here, so stages share them)."""
+        """Five kernel launches, four where the scatter is not split (a launch costs about 25 us of Python here, and
+        each parallel loop in it about 30 us more, so stages share them)."""
         self.clear_and_update_particles(f_in, f_out)
         self.p2g_by_env(f_in)
         self.update_grid(slot)
