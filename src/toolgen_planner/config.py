@@ -24,6 +24,9 @@ class PoseOptConfig:
     lambda_collision: float = 0.1
     lambda_regularisation: float = 0.1
     seed: int = 0
+    # torch threads while aligning (restored after): its tensors are small, and a second thread only competed with
+    # Open3D's k-d tree search for the two cores here (`toolgen bench plan` reset_align_s 0.80x with one thread)
+    threads: int = 1
     max_dough_points: int = 1000  # the collision term uses a random subset of the dough this large
     max_tool_points: int = 1000  # a denser tool cloud (a fused camera view) is thinned to a random subset this large
     # With a rotation hint (the held tool's current pose), reset poses fitting within this of the best (a
@@ -45,6 +48,11 @@ class PoseOptConfig:
     fast_min_inits: int = 64  # starts are cheap here; use at least this many
     fast_points: int = 200  # subsample size for the coarse stages
     fast_icp_iters: int = 20  # IRLS-ICP iterations of all starts on `fast_points`-point clouds
+    # ... of which the first this many run on all starts, the rest on the best fast_icp_prune_keep (0: no pruning). On
+    # the example scenes (4 tasks x 6 seeds, in-process A/B on 2026-12-24): reset_align_s 0.81x, mean J_reset
+    # +0.001 mm (worst +0.05), the reset moved by more than 2 mm in 2 of 24 plans (at most 3 mm).
+    fast_icp_prune_after: int = 6
+    fast_icp_prune_keep: int = 8
     fast_keep: int = 3  # best starts kept for the refinement
     fast_refine_points: int = 300
     fast_refine_iters: int = 40
@@ -62,12 +70,15 @@ class PoseOptConfig:
         check_range("lambda_collision", self.lambda_collision, 0.0)
         check_range("lambda_regularisation", self.lambda_regularisation, 0.0)
         check_range("seed", self.seed, 0, integer=True)
+        check_range("threads", self.threads, 1, 256, integer=True)
         check_range("max_dough_points", self.max_dough_points, 1, integer=True)
         check_range("max_tool_points", self.max_tool_points, 1, integer=True)
         check_range("reset_tie_m", self.reset_tie_m, 0.0, 1.0)
         check_range("hint_weight_m", self.hint_weight_m, 0.0, 1.0)
         check_range("hint_slide_iters", self.hint_slide_iters, 0, 100000, integer=True)
         check_range("hint_slide_lr", self.hint_slide_lr, 0.0, 1.0, low_inclusive=False)
+        check_range("fast_icp_prune_after", self.fast_icp_prune_after, 0, 100000, integer=True)
+        check_range("fast_icp_prune_keep", self.fast_icp_prune_keep, 1, 100000, integer=True)
         check_range("init_translation_range_m", self.init_translation_range_m, 0.0, 10.0)
 
 

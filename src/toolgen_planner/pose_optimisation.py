@@ -32,6 +32,7 @@ Two optimisers:
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -233,17 +234,21 @@ def _adam_reset(q, t, tool, generated0, dough, config, iters, lr, hint=None):
     return q.detach(), t.detach(), cost
 
 
-def _icp_reset(R, t, tool: ToolCloud, generated0, iters):
+def _icp_reset(R, t, tool: ToolCloud, generated0, iters, prune_after=0, prune_keep=0):
     """IRLS-ICP for CD(generated0 -> T tool), all starts at once: each generated point pulls its nearest
     tool point; the weights 1/|r| turn each closed-form weighted Kabsch fit into a step on the
-    non-squared (mean distance) objective."""
-    target = generated0.expand(R.shape[0], -1, -1)
-    for _ in range(iters):
+    non-squared (mean distance) objective. With prune_after > 0, only the prune_keep starts that fit best
+    after that many iterations go on."""
+    for i in range(iters):
+        target = generated0.expand(R.shape[0], -1, -1)
         local = (target - t[:, None, :]) @ R
         source = tool.match(local)
-        weights = 1.0 / (local - source).norm(dim=-1).clamp_min(1e-4)
-        T = geo.kabsch(source, target, weights)
+        distances = (local - source).norm(dim=-1)
+        T = geo.kabsch(source, target, 1.0 / distances.clamp_min(1e-4))
         R, t = T[:, :3, :3], T[:, :3, 3]
+        if i + 1 == prune_after:
+            keep = distances.mean(-1).argsort()[:prune_keep]  # ranked by the fit before this update
+            R, t = R[keep], t[keep]
     return R, t
 
 
@@ -301,7 +306,8 @@ def _optimise_reset(tool, dough, generated0, config, gen, hint=None):
     if hint is not None:
         q, t = (torch.cat(pair) for pair in zip(_hint_start(tool, generated0, hint), (q, t), strict=True))
     gen_s, dough_s = _subsample(generated0, config.fast_points, gen), _subsample(dough, config.fast_points, gen)
-    R, t = _icp_reset(geo.quat_to_matrix(q), t, tool, gen_s, config.fast_icp_iters)
+    R, t = _icp_reset(geo.quat_to_matrix(q), t, tool, gen_s, config.fast_icp_iters, config.fast_icp_prune_after,
+                      config.fast_icp_prune_keep)  # fmt: skip
     order = reset_cost(R, t, tool, gen_s, dough_s, config.lambda_collision).argsort()
     keep = order[: config.fast_keep]
     if hint is not None:  # also refine the best start within 90 degrees of the hint: a symmetric twin's rival
@@ -440,6 +446,17 @@ def _optimise_deltas(R0, p0, tool, generated, config, gen):
 
 
 # ------------------------------------------------------------------ entry points
+@contextmanager
+def _torch_threads(n: int):
+    """torch's intra-op threads set to n for the block, restored after."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 @dataclass
 class ResetAlignment:
     """pose (4, 4) T_0; cost J_reset; fit_cost CD(P^gen_0 -> T_0 P^tool) [m], the alignment term alone."""
@@ -463,7 +480,7 @@ def align_reset(
     frame, tool = _tool_in_own_frame(tool, config, gen)
     hint = None if rotation_hint is None else _rotation_hint(rotation_hint) @ frame.axes
     start = time.perf_counter()
-    with torch.inference_mode(False):
+    with torch.inference_mode(False), _torch_threads(config.threads):
         R0, p0 = _optimise_reset(tool, dough, generated[0], config, gen, hint)
         with torch.no_grad():
             cost = float(reset_cost(R0[None], p0[None], tool, generated[0], dough, config.lambda_collision)[0])
@@ -485,7 +502,7 @@ def align_tool(
     dough = _subsample(dough, config.max_dough_points, gen)
     frame, tool = _tool_in_own_frame(tool, config, gen)
     timings = {}
-    with torch.inference_mode(False):
+    with torch.inference_mode(False), _torch_threads(config.threads):
         start = time.perf_counter()
         if reset_pose is None:
             R0, p0 = _optimise_reset(tool, dough, generated[0], config, gen)
