@@ -11,8 +11,6 @@ import statistics
 import sys
 import time
 
-import torch
-
 from toolgen_planner.alignment_problems import TOOL_SHAPES, make_problem
 from toolgen_planner.config import PoseOptConfig
 from toolgen_planner.pose_optimisation import align_tool
@@ -53,7 +51,7 @@ def run_benchmark(problems: int = 3, fast_repeats: int = 3, log=sys.stderr) -> d
         "problems": problems,
         "tool_points": 1000,
         "horizon": 50,
-        "torch_threads": torch.get_num_threads(),
+        "torch_threads": PoseOptConfig().threads,  # the optimisers set it for their calls
         "paper_s": median("paper_s"),
         "fast_s": median("fast_s"),
         "speedup": median("paper_s") / median("fast_s"),

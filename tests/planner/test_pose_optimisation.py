@@ -137,6 +137,24 @@ def test_result_is_consistent_and_deterministic():
     np.testing.assert_allclose(deltas_from_poses(R0, p0, Rs, ps), a.deltas, atol=1e-6)
 
 
+def test_alignment_runs_on_its_own_thread_count_and_restores_torchs(monkeypatch):
+    import toolgen_planner.pose_optimisation as po
+
+    seen = []
+    original = po._optimise_deltas
+    monkeypatch.setattr(po, "_optimise_deltas", lambda *a: seen.append(torch.get_num_threads()) or original(*a))
+    p = make_problem(3, horizon=5, n_tool=300)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        align_tool(p.tool, p.observation, p.generated, PoseOptConfig(horizon=5, threads=1))
+        assert seen == [1] and torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+    with pytest.raises(ValueError, match="threads"):
+        PoseOptConfig(threads=0)
+
+
 def test_paper_optimiser_runs_and_fast_is_not_worse_on_a_small_problem():
     p = make_problem(8, horizon=5, n_tool=300)
     config = PoseOptConfig(horizon=5, paper_reset_iters=150, paper_delta_iters=60)
