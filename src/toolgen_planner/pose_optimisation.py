@@ -234,11 +234,12 @@ def _adam_reset(q, t, tool, generated0, dough, config, iters, lr, hint=None):
     return q.detach(), t.detach(), cost
 
 
-def _icp_reset(R, t, tool: ToolCloud, generated0, iters, prune_after=0, prune_keep=0):
+def _icp_reset(R, t, tool: ToolCloud, generated0, iters, prune_after=0, prune_keep=0, hint=None):
     """IRLS-ICP for CD(generated0 -> T tool), all starts at once: each generated point pulls its nearest
     tool point; the weights 1/|r| turn each closed-form weighted Kabsch fit into a step on the
     non-squared (mean distance) objective. With prune_after > 0, only the prune_keep starts that fit best
-    after that many iterations go on."""
+    after that many iterations go on, and with a `hint` also the prune_keep best within 90 degrees of it (of which
+    `_optimise_reset` refines the best)."""
     for i in range(iters):
         target = generated0.expand(R.shape[0], -1, -1)
         local = (target - t[:, None, :]) @ R
@@ -247,7 +248,11 @@ def _icp_reset(R, t, tool: ToolCloud, generated0, iters, prune_after=0, prune_ke
         T = geo.kabsch(source, target, 1.0 / distances.clamp_min(1e-4))
         R, t = T[:, :3, :3], T[:, :3, 3]
         if i + 1 == prune_after:
-            keep = distances.mean(-1).argsort()[:prune_keep]  # ranked by the fit before this update
+            order = distances.mean(-1).argsort()  # ranked by the fit before this update
+            keep = order[:prune_keep]
+            if hint is not None:  # and as many of the best within 90 degrees of the hint
+                near = order[_rotation_angles(R[order], hint) < torch.pi / 2][:prune_keep]
+                keep = torch.cat([keep, near[~torch.isin(near, keep)]])
             R, t = R[keep], t[keep]
     return R, t
 
@@ -307,7 +312,7 @@ def _optimise_reset(tool, dough, generated0, config, gen, hint=None):
         q, t = (torch.cat(pair) for pair in zip(_hint_start(tool, generated0, hint), (q, t), strict=True))
     gen_s, dough_s = _subsample(generated0, config.fast_points, gen), _subsample(dough, config.fast_points, gen)
     R, t = _icp_reset(geo.quat_to_matrix(q), t, tool, gen_s, config.fast_icp_iters, config.fast_icp_prune_after,
-                      config.fast_icp_prune_keep)  # fmt: skip
+                      config.fast_icp_prune_keep, hint)  # fmt: skip
     order = reset_cost(R, t, tool, gen_s, dough_s, config.lambda_collision).argsort()
     keep = order[: config.fast_keep]
     if hint is not None:  # also refine the best start within 90 degrees of the hint: a symmetric twin's rival

@@ -1,6 +1,7 @@
 """The ToolGen pipeline with the shipped weights on the example scenes (held-out demos, data/examples)."""
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -99,6 +100,22 @@ def test_a_ladle_whose_canonical_frame_flips_is_planned_to_the_same_reset(planne
 
     assert reset_gap_m(planner.config) < 0.007  # measured 4.3 mm (the mirror image is 2.6 mm off the ladle)
     assert reset_gap_m(replace(planner.config, frame_skew_min=0.0)) > 0.01  # one frame: 14.4 mm
+
+
+def test_pruning_the_reset_starts_keeps_those_near_the_held_tools_rotation(planner):
+    """A small spoon as the closed loop's cameras saw it (`toolgen run-task --task small_scoop --seed 0`, subsampled):
+    two reset basins, the better fit ~90 degrees from the held spoon's rotation and one within 5 mm of J_reset at
+    ~65 degrees, which the hint's tie rule takes (executed, 0.79 against -0.11 normalized Chamfer decrease). The
+    reset ICP's pruning must keep the starts near the hint, or the plan changes with it."""
+    scene = np.load(Path(__file__).parent / "data" / "small_scoop_perceived.npz")
+    args = scene["observation"], scene["goal"], [scene["tool"]]
+    unpruned = replace(planner.config, pose_opt=replace(planner.config.pose_opt, fast_icp_prune_after=0))
+    for seed in (2, 3):
+        plan = planner.plan(*args, seed=seed, tool_pose_hint=scene["tool_pose_hint"])
+        reference = ToolGenPlanner(planner.net, planner.metadata, unpruned).plan(
+            *args, seed=seed, tool_pose_hint=scene["tool_pose_hint"]
+        )
+        np.testing.assert_allclose(plan.reset_pose, reference.reset_pose, atol=1e-3)
 
 
 def test_scorer_picks_each_tasks_training_tool(planner):
