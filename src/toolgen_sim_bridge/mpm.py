@@ -21,9 +21,9 @@ import taichi as ti
 from toolgen_sim_bridge.config import SimConfig
 
 JACOBI_SWEEPS = 4
-# Taichi's CPU range-for hands out consecutive iterations in chunks, so a loop over a few environments runs on one
-# thread: the loops with one task per environment (or per part of one) run over CPU_SPREAD indices per task and act
-# on every CPU_SPREAD-th, which puts the tasks on different threads.
+# Taichi's CPU threads do not share a loop of a few iterations evenly (4 heavy ones split about 3:1 here), so a loop
+# over a few environments runs mostly on one thread: the loops with one task per environment (or per part of one) run
+# over CPU_SPREAD indices per task and act on every CPU_SPREAD-th, which puts the tasks on different threads.
 CPU_SPREAD = 512
 # Relative off-diagonal left by the warm-started SVD: F is rebuilt as closely as by four cold sweeps (~1e-6).
 WARM_SVD_TOLERANCE = 1e-7
