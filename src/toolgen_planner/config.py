@@ -25,7 +25,7 @@ class PoseOptConfig:
     lambda_regularisation: float = 0.1
     seed: int = 0
     # torch threads while aligning (restored after): its tensors are small, and a second thread only competed with
-    # Open3D's k-d tree search for the two cores here (`toolgen bench plan` reset_align_s 0.80x with one thread)
+    # Open3D's k-d tree search for the two cores here (reset_align_s 0.80x with one, in-process A/B, 2026-12-24)
     threads: int = 1
     max_dough_points: int = 1000  # the collision term uses a random subset of the dough this large
     max_tool_points: int = 1000  # a denser tool cloud (a fused camera view) is thinned to a random subset this large
