@@ -247,14 +247,20 @@ def _icp_reset(R, t, tool: ToolCloud, generated0, iters, prune_after=0, prune_ke
         distances = (local - source).norm(dim=-1)
         T = geo.kabsch(source, target, 1.0 / distances.clamp_min(1e-4))
         R, t = T[:, :3, :3], T[:, :3, 3]
-        if i + 1 == prune_after:
-            order = distances.mean(-1).argsort()  # ranked by the fit before this update
-            keep = order[:prune_keep]
-            if hint is not None:  # and as many of the best within 90 degrees of the hint
-                near = order[_rotation_angles(R[order], hint) < torch.pi / 2][:prune_keep]
-                keep = torch.cat([keep, near[~torch.isin(near, keep)]])
+        if i + 1 == prune_after:  # ranked by the fit before this update
+            keep = _best_and_near_hint(distances.mean(-1).argsort(), R, hint, prune_keep, prune_keep)
             R, t = R[keep], t[keep]
     return R, t
+
+
+def _best_and_near_hint(order, R, hint, best: int, near: int) -> torch.Tensor:
+    """Indices of the first `best` starts of `order` (best first) and, with a hint (3, 3), of the first `near` of
+    those whose rotation R (K, 3, 3) lies within 90 degrees of it."""
+    keep = order[:best]
+    if hint is None:
+        return keep
+    close = order[_rotation_angles(R[order], hint) < torch.pi / 2][:near]
+    return torch.cat([keep, close[~torch.isin(close, keep)]])
 
 
 def _rotation_cos(R: torch.Tensor, hint: torch.Tensor) -> torch.Tensor:
@@ -314,11 +320,8 @@ def _optimise_reset(tool, dough, generated0, config, gen, hint=None):
     R, t = _icp_reset(geo.quat_to_matrix(q), t, tool, gen_s, config.fast_icp_iters, config.fast_icp_prune_after,
                       config.fast_icp_prune_keep, hint)  # fmt: skip
     order = reset_cost(R, t, tool, gen_s, dough_s, config.lambda_collision).argsort()
-    keep = order[: config.fast_keep]
-    if hint is not None:  # also refine the best start within 90 degrees of the hint: a symmetric twin's rival
-        near = order[_rotation_angles(R[order], hint) < torch.pi / 2]
-        if len(near) and near[0] not in keep:
-            keep = torch.cat([keep, near[:1]])
+    # With a hint, also refine the best start within 90 degrees of it: a symmetric twin's rival.
+    keep = _best_and_near_hint(order, R, hint, config.fast_keep, 1)
     # The collision term moves the pose only slightly off the alignment optimum: a short full-objective
     # refinement of the best starts, on clouds of `fast_refine_points`.
     gen_r, dough_r = (_subsample(x, config.fast_refine_points, gen) for x in (generated0, dough))
