@@ -48,6 +48,13 @@ class ModelConfig(_DictConfig):
     # K candidates with weights, trained winner-takes-all, and sampling draws one by its weight: a goal that two
     # placements reach equally (a centred Roll sheet: start on either side) gets one of them, not their mean.
     centre_modes: int = 1
+    # The orientation of the "tool" source: 0 keeps the real tool in its principal frame, and the velocity field
+    # must turn it into the reset orientation itself (it blurred that turn: the chef's knife came out as a blob
+    # wider than tall, which the real knife fitted lying flat). K > 0: a head predicts K candidate rotations
+    # (with weights when K > 1; trained winner-takes-all against the rotation that carries the source onto the
+    # reset cloud), the source is turned by one (drawn by its weight) and the flow refines the points from there.
+    # 4 covers the sign choices of a near-symmetric tool's principal axes.
+    rotation_modes: int = 0
     noise_std: float = 0.05  # model units
     sampling_steps: int = 10  # Heun steps from noise to a tool cloud
 
@@ -55,6 +62,8 @@ class ModelConfig(_DictConfig):
         for f in fields(self):
             if f.name == "reset_source":
                 check_choice(f.name, self.reset_source, RESET_SOURCES)
+            elif f.name == "rotation_modes":
+                check_range(f.name, self.rotation_modes, 0, 64, integer=True)
             elif f.name == "noise_std":
                 check_range(f.name, self.noise_std, 0.0, 10.0, low_inclusive=False)
             else:
@@ -98,6 +107,10 @@ class TrainConfig(_DictConfig):
     # losses
     score_weight: float = 0.2
     centre_weight: float = 1.0  # G_reset's centroid regression
+    rotation_weight: float = 1.0  # G_reset's source rotation (ModelConfig.rotation_modes > 0)
+    # ... and the cross-entropy of its candidates' weights against the nearest one: sampling draws a candidate by
+    # its weight, and a tool fits a sample of its own shape turned wrong as well as one turned right
+    rotation_mode_weight: float = 0.1
     path_weight: float = 1.0
     svd_consistency_weight: float = 0.1
     # augmentation (what a robot's clouds look like)
@@ -138,7 +151,14 @@ class TrainConfig(_DictConfig):
         check_range("validate_every", self.validate_every, 1, integer=True)
         check_range("checkpoint_every", self.checkpoint_every, 1, integer=True)
         check_range("time_limit_min", self.time_limit_min, 0.0)
-        weights = ("score_weight", "centre_weight", "path_weight", "svd_consistency_weight")
+        weights = (
+            "score_weight",
+            "centre_weight",
+            "rotation_weight",
+            "rotation_mode_weight",
+            "path_weight",
+            "svd_consistency_weight",
+        )
         for name in (*weights, "cloud_noise_m", "reset_noise_m", "reset_error_m", "reset_error_rad"):
             check_range(name, getattr(self, name), 0.0)
         check_range("recovery_steps", self.recovery_steps, 1, 1000000, integer=True)

@@ -18,7 +18,7 @@ from scipy.spatial import ConvexHull
 from scipy.spatial.transform import Rotation
 
 from toolgen_common.dataset import DatasetError, Demo
-from toolgen_common.geometry import quat_to_matrix
+from toolgen_common.geometry import principal_frame, quat_to_matrix
 from toolgen_model.config import ModelConfig, TrainConfig
 from toolgen_model.scene import canonical_tool, scene_frame, to_model
 
@@ -209,20 +209,27 @@ def make_batch(
 
     M, share = steps.shape[2], train.one_sided_share if train is not None else 0.0
     tool = data.tool_points[index]
-    tool = tool @ random_rotations(B, g).transpose(1, 2) if train is not None else tool  # the real tool as parked
+    park = random_rotations(B, g) if train is not None else torch.eye(3).expand(B, -1, -1)  # the real tool as parked
+    tool = tool @ park.transpose(1, 2)
     target_index = pick(torch.rand(B, M, generator=g), model.generated_points, camera_views(tool, share, g), g)
     target = torch.gather(steps, 2, target_index[:, None, :, None].expand(-1, steps.shape[1], -1, 3))
     reset = to_model(target[:, 0], centre, radius)
     own = torch.gather(tool, 1, target_index[..., None].expand(-1, -1, 3))
-    source = canonical_tool(own + noise * torch.randn(own.shape, generator=g), radius)
     flows = (target[:, 1:] - target[:, :1]) / radius.view(B, 1, 1, 1)
 
     T = len(data.tools)
-    clouds = data.tools[None].expand(B, -1, -1, -1).reshape(B * T, -1, 3) @ random_rotations(B * T, g).transpose(1, 2)
+    parks = random_rotations(B * T, g)
+    clouds = data.tools[None].expand(B, -1, -1, -1).reshape(B * T, -1, 3) @ parks.transpose(1, 2)
     clouds = subset(clouds, model.tool_points, g, cut, camera_views(clouds, share, g))
     clouds = clouds + noise * torch.randn(clouds.shape, generator=g)
-    candidates = canonical_tool(clouds, radius.repeat_interleave(T)).view(B, T, model.tool_points, 3)
+    frames = principal_frame(clouds - clouds.mean(1, keepdim=True))
+    candidates = canonical_tool(clouds, radius.repeat_interleave(T), frames).view(B, T, model.tool_points, 3)
     positive = data.tool_index[index]
+    # G_reset's source in the frame its condition sees the tool in (the positive candidate's), as the planner does:
+    # across a near-symmetric tool the axes' signs depend on the view, and the condition must show the source's.
+    seen_as = torch.arange(B) * T + positive
+    source_frame = park @ parks[seen_as].transpose(1, 2) @ frames[seen_as]  # (`make demos` gives a tool one cloud)
+    source = canonical_tool(own + noise * torch.randn(own.shape, generator=g), radius, source_frame)
     return Batch(
         dough=to_model(scene.dough_obs, centre, radius),
         goal=to_model(scene.goal_obs, centre, radius),

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch.nn import functional as F
 
-from toolgen_common.geometry import axis_angle_to_matrix, chamfer
+from toolgen_common.geometry import axis_angle_to_matrix, chamfer, kabsch
 from toolgen_model.config import TrainConfig
 from toolgen_model.data import Batch
 from toolgen_model.networks import ToolGenNet
@@ -15,9 +15,9 @@ PATH_SCALE = 10.0  # flows are ~0.1 model units per step; losses on 10x flows ke
 
 
 def losses(net: ToolGenNet, batch: Batch, train: TrainConfig, g: torch.Generator) -> dict[str, torch.Tensor]:
-    """{'reset', 'centre', 'score', 'path', 'total'} (those of train.trained_parts): flow matching of G_reset, its
-    centroid regression, BCE of D_score over every training tool (the demo's positive, the others negative),
-    G_path's flow MSE plus TFN's SVD terms."""
+    """{'reset', 'centre', 'rotation', 'score', 'path', 'total'} (those of train.trained_parts): flow matching of
+    G_reset, its centroid regression and source rotation (rotation_modes > 0), BCE of D_score over every training
+    tool (the demo's positive, the others negative), G_path's flow MSE plus TFN's SVD terms."""
     parts = train.trained_parts
     terms = {}
     if "score" in parts or "reset" in parts:
@@ -32,13 +32,18 @@ def losses(net: ToolGenNet, batch: Batch, train: TrainConfig, g: torch.Generator
         condition = net.reset_condition(scene, tools[torch.arange(B), batch.positive])
         x1 = batch.reset
         terms["centre"], nearest = centre_loss(net, condition, x1.mean(1))
-        x0 = net.reset_source(batch.source, condition, g, centre=nearest)
+        turn = None
+        if net.config.rotation_modes > 0:
+            truth = kabsch(batch.source, x1 - x1.mean(1, keepdim=True))[:, :3, :3]
+            terms["rotation"], turn = rotation_loss(net, condition, batch.source, truth, train.rotation_mode_weight)
+        x0 = net.reset_source(batch.source, condition, g, centre=nearest, rotation=turn)
         t = torch.rand(B, generator=g)
         xt = (1 - t[:, None, None]) * x0 + t[:, None, None] * x1
         terms["reset"] = F.mse_loss(net.reset_velocity(xt, t, condition), x1 - x0)
     if "path" in parts:
         terms["path"] = path_loss(net, batch, train, g)
-    weights = {"reset": 1.0, "centre": train.centre_weight, "score": train.score_weight, "path": train.path_weight}
+    weights = {"reset": 1.0, "centre": train.centre_weight, "rotation": train.rotation_weight,
+               "score": train.score_weight, "path": train.path_weight}  # fmt: skip
     terms["total"] = sum(weights[k] * v for k, v in terms.items())
     return terms
 
@@ -53,14 +58,37 @@ def centre_loss(net: ToolGenNet, condition: torch.Tensor, truth: torch.Tensor) -
     squared distance, WTA_RELAXATION of it spread over the others) plus the cross-entropy of the weights
     against the nearest."""
     means, logits = net.centre_candidates(condition)
-    K = means.shape[1]
-    if K == 1:
+    if means.shape[1] == 1:
         return F.mse_loss(means[:, 0], truth), means[:, 0]
-    squared = (means - truth[:, None]).pow(2).mean(-1)  # (B, K)
+    loss, winner = winner_takes_all((means - truth[:, None]).pow(2).mean(-1), logits)
+    return loss, means[torch.arange(len(winner)), winner]
+
+
+def rotation_loss(net: ToolGenNet, condition: torch.Tensor, source: torch.Tensor, truth: torch.Tensor,
+                  mode_weight: float = MODE_WEIGHT) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+    """G_reset's source-rotation loss against the rotations (B, 3, 3) that carry the canonicalised source points
+    (B, N, 3) onto the centred reset cloud, and the candidate nearest to each (B, 3, 3). A candidate's error is the
+    mean squared distance between the source points turned by it and by the truth (a tool's long axis weighs
+    more than its thickness); K > 1 as centre_loss, the weights' cross-entropy weighted by mode_weight."""
+    rotations, logits = net.rotation_candidates(condition)
+    moment = source.transpose(1, 2) @ source / source.shape[1]  # (B, 3, 3): sum_i |D p_i|^2 / N = tr(D S D^T)
+    difference = rotations - truth[:, None]
+    squared = (difference @ moment[:, None] * difference).sum((-1, -2)) / 3  # (B, K), per coordinate as centre's
+    if rotations.shape[1] == 1:
+        return squared[:, 0].mean(), rotations[:, 0]
+    loss, winner = winner_takes_all(squared, logits, mode_weight)
+    return loss, rotations[torch.arange(len(winner)), winner]
+
+
+def winner_takes_all(squared: torch.Tensor, logits: torch.Tensor,
+                     mode_weight: float = MODE_WEIGHT) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+    """Relaxed winner-takes-all over candidates' squared errors (B, K): the nearest's error, WTA_RELAXATION of it
+    spread over the others, plus mode_weight x the cross-entropy of the weights (B, K) against the nearest; and
+    its index (B,)."""
+    K = squared.shape[1]
     winner = squared.argmin(1)
-    nearest = means[torch.arange(len(winner)), winner]
     share = F.one_hot(winner, K) * (1 - WTA_RELAXATION) + WTA_RELAXATION / K
-    return (share * squared).sum(1).mean() + MODE_WEIGHT * F.cross_entropy(logits, winner), nearest
+    return (share * squared).sum(1).mean() + mode_weight * F.cross_entropy(logits, winner), winner
 
 
 def off_reset(reset: torch.Tensor, flows: torch.Tensor, radius: torch.Tensor, train: TrainConfig,

@@ -5,8 +5,8 @@
   carried by a velocity field conditioned on the scene and the real tool (the points are independent given the
   condition, as in PointFlow; trained by flow matching instead of a CNF likelihood) from a source sample: the real
   tool's canonicalised points placed at the reset centroid a small head predicts from the condition (trained by
-  regression, so the scene encoder must carry where the tool goes) and jittered by noise_std (reset_source "tool"),
-  or Gaussian noise ("gaussian");
+  regression, so the scene encoder must carry where the tool goes), turned by a rotation another head predicts
+  (rotation_modes > 0) and jittered by noise_std (reset_source "tool"), or Gaussian noise ("gaussian");
 - G_path: per-point flow of the reset cloud for every step 1..H (a PointNet++ segmentation head on the scene
   [dough, P^gen_0, goal]), which `procrustes.flows_to_motions` turns into rigid motions.
 All positions are in the model frame (`scene`); flows are cumulative from the reset cloud.
@@ -28,7 +28,7 @@ MOMENTS = 15  # scene_moments: goal - dough centroid (3), second moments of the 
 # the modules of each part (config.PARTS); D_score and G_reset share the scene and tool encoders
 PART_MODULES = {
     "score": ("scene_encoder", "tool_encoder", "score_head"),
-    "reset": ("scene_encoder", "tool_encoder", "condition", "velocity", "reset_centre"),
+    "reset": ("scene_encoder", "tool_encoder", "condition", "velocity", "reset_centre", "reset_rotation"),
     "path": ("path_encoder", "path_head"),
 }
 
@@ -52,6 +52,20 @@ def time_features(t: torch.Tensor) -> torch.Tensor:
     freqs = math.pi * 2.0 ** torch.arange(TIME_FREQUENCIES, dtype=t.dtype, device=t.device)
     angles = t[:, None] * freqs
     return torch.cat([angles.sin(), angles.cos()], dim=-1)
+
+
+def rotation_from_6d(x: torch.Tensor) -> torch.Tensor:
+    """(..., 6) -> rotations (..., 3, 3): the first two columns by Gram-Schmidt of the two 3-vectors, the third
+    their cross product (a continuous parameterisation of SO(3), Zhou et al. 2019)."""
+    first = nn.functional.normalize(x[..., :3], dim=-1)
+    second = x[..., 3:]
+    second = nn.functional.normalize(second - (first * second).sum(-1, keepdim=True) * first, dim=-1)
+    return torch.stack([first, second, torch.linalg.cross(first, second)], dim=-1)
+
+
+def draw_mode(logits: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
+    """One candidate index (B,) per row of logits (B, K), drawn by its softmax weight."""
+    return torch.multinomial(torch.softmax(logits, -1), 1, generator=generator)[:, 0]
 
 
 class VelocityField(nn.Module):
@@ -88,6 +102,10 @@ class ToolGenNet(nn.Module):
         modes = config.centre_modes
         self.reset_centre = mlp([config.condition_width, 128, 3 * modes + (modes if modes > 1 else 0)],
                                 last_activation=False)  # fmt: skip
+        turns = config.rotation_modes
+        if turns > 0:
+            self.reset_rotation = mlp([config.condition_width, 128, 6 * turns + (turns if turns > 1 else 0)],
+                                      last_activation=False)  # fmt: skip
         self.path_encoder = PointNet2Segmentation(3, config.path_width)
         self.path_head = mlp([config.path_width, config.path_width, 3 * config.horizon], last_activation=False)
 
@@ -136,19 +154,37 @@ class ToolGenNet(nn.Module):
         means, logits = self.centre_candidates(condition)
         if means.shape[1] == 1:
             return means[:, 0]
-        pick = torch.multinomial(torch.softmax(logits, -1), 1, generator=generator)[:, 0]
+        pick = draw_mode(logits, generator)
         return means[torch.arange(len(pick)), pick]
+
+    def rotation_candidates(self, condition: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The source rotation's candidates (B, K, 3, 3) and their logits (B, K) (K = config.rotation_modes > 0;
+        logit 0 when K is 1): rotations from the tool's principal frame to its reset orientation."""
+        out = self.reset_rotation(condition)
+        K = self.config.rotation_modes
+        logits = out[:, 6 * K :] if K > 1 else torch.zeros(out.shape[0], 1, dtype=out.dtype)
+        return rotation_from_6d(out[:, : 6 * K].reshape(-1, K, 6)), logits
+
+    def sample_rotation(self, condition: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """A source rotation (B, 3, 3) per condition: a candidate drawn by its weight."""
+        rotations, logits = self.rotation_candidates(condition)
+        pick = draw_mode(logits, generator) if rotations.shape[1] > 1 else torch.zeros(len(logits), dtype=torch.long)
+        return rotations[torch.arange(len(pick)), pick]
 
     def reset_source(
         self, tool_points: torch.Tensor, condition: torch.Tensor, generator: torch.Generator | None = None,
-        centre: torch.Tensor | None = None,
+        centre: torch.Tensor | None = None, rotation: torch.Tensor | None = None,
     ) -> torch.Tensor:  # fmt: skip
         """A source sample x0 (B, N, 3) for the canonicalised real-tool points (B, N, 3): with reset_source "tool",
-        those points placed at `centre` (B, 3) (default: a centroid drawn from `sample_centre`), jittered by
-        noise_std."""
+        those points turned by `rotation` (B, 3, 3) (rotation_modes > 0; default: one drawn from
+        `sample_rotation`), placed at `centre` (B, 3) (default: a centroid drawn from `sample_centre`) and
+        jittered by noise_std."""
         noise = self.config.noise_std * torch.randn(tool_points.shape, generator=generator, dtype=tool_points.dtype)
         if self.config.reset_source == "gaussian":
             return noise
+        if self.config.rotation_modes > 0:
+            rotation = self.sample_rotation(condition, generator) if rotation is None else rotation
+            tool_points = tool_points @ rotation.detach().transpose(-1, -2)
         centre = self.sample_centre(condition, generator) if centre is None else centre
         return tool_points + centre.detach()[:, None, :] + noise
 

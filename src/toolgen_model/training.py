@@ -126,19 +126,25 @@ def plot_curves(history: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+NEW_HEADS = {"centre_modes": "reset_centre", "rotation_modes": "reset_rotation"}  # ModelConfig field: its module
+
+
 def _initial_weights(initial: dict, path, net, network: str, model_config, log) -> dict:
     """The state dict a fine-tune of `net` starts from: the checkpoint's, for the same network and model config. A
-    ToolGen checkpoint that differs only in centre_modes gives everything but the centroid head, which keeps
-    `net`'s fresh one."""
+    ToolGen checkpoint that differs only in the fields of NEW_HEADS gives everything but those heads, which keep
+    `net`'s fresh ones (none where rotation_modes is 0)."""
     same_network = initial.get("network", "toolgen") == network
     config = type(model_config).from_dict(initial["model_config"]) if same_network else None
     state = initial["state_dict"]
-    if network == "toolgen" and config is not None and config.centre_modes != model_config.centre_modes:
-        config = replace(config, centre_modes=model_config.centre_modes)
-        log(f"[train] centre_modes {initial['model_config'].get('centre_modes', 1)} -> {model_config.centre_modes}: "
-            "a new centroid head, the rest from the checkpoint")  # fmt: skip
-        state = {k: v for k, v in state.items() if not k.startswith("reset_centre.")}
-        state |= {f"reset_centre.{k}": v for k, v in net.reset_centre.state_dict().items()}
+    for field, head in NEW_HEADS.items() if network == "toolgen" and config is not None else ():
+        if getattr(config, field) == getattr(model_config, field):
+            continue
+        log(f"[train] {field} {getattr(config, field)} -> {getattr(model_config, field)}: a new {head} head, the "
+            "rest from the checkpoint")  # fmt: skip
+        config = replace(config, **{field: getattr(model_config, field)})
+        state = {k: v for k, v in state.items() if not k.startswith(f"{head}.")}
+        if hasattr(net, head):
+            state |= {f"{head}.{k}": v for k, v in getattr(net, head).state_dict().items()}
     if config != model_config:
         raise CheckpointError(f"{path}: its model config differs from this run's; cannot start from it")
     return state

@@ -61,3 +61,31 @@ def test_a_one_sided_batch_keeps_each_source_point_paired_with_its_reset_point(t
                            torch.Generator().manual_seed(3))  # fmt: skip
         distinct = [len(torch.unique(reset, dim=0)) for reset in batch.reset]
         assert all(low <= d <= high for d in distinct), (share, distinct)
+
+
+def test_g_resets_source_is_seen_in_the_frame_its_condition_sees_the_tool_in(tiny_dataset, monkeypatch):
+    """The tiny tools are uniform boxes: the signs of their principal axes are set by the random view. The
+    source's canonical frame and the positive candidate's (what G_reset's condition encodes) must be one frame of
+    the tool, or the condition cannot show how the source is turned."""
+    import toolgen_model.data as data_module
+    from toolgen_common.geometry import principal_frame
+
+    parks, frames = [], []
+    real_rotations, real_canonical = data_module.random_rotations, data_module.canonical_tool
+    monkeypatch.setattr(data_module, "random_rotations", lambda n, g: parks.append(real_rotations(n, g)) or parks[-1])
+
+    def recorded(cloud, radius, frame=None):
+        frames.append(principal_frame(cloud - cloud.mean(1, keepdim=True)) if frame is None else frame)
+        return real_canonical(cloud, radius, frame)
+
+    monkeypatch.setattr(data_module, "canonical_tool", recorded)
+    data = demo_tensors(load_dataset(tiny_dataset))
+    model = ModelConfig(dough_points=64, goal_points=64, tool_points=64, generated_points=128)
+    batch = make_batch(data, torch.arange(12), model, TrainConfig(), torch.Generator().manual_seed(4))
+    source_park, candidate_parks = parks  # the real tool's park, then every candidate's
+    candidate_frames, source_frames = frames  # canonical_tool's calls: the candidates, then the source
+    T = len(data.tools)
+    for b in range(12):
+        k = b * T + int(batch.positive[b])
+        in_tool = candidate_parks[k].T @ candidate_frames[k]  # the candidate's frame in tool coordinates
+        torch.testing.assert_close(source_park[b].T @ source_frames[b], in_tool, atol=1e-5, rtol=0)

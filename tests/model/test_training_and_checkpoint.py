@@ -116,6 +116,48 @@ def test_a_mixture_centroid_keeps_both_placements_of_a_two_sided_goal():
     assert ((sides.abs() - 0.3).abs() < 0.05).all()  # every sample on one of the two sides
 
 
+def _fit_rotations(modes: int, targets: torch.Tensor, condition: torch.Tensor, source: torch.Tensor):
+    """Train only the source-rotation head of a tiny net (rotation_modes = modes) on one condition with these
+    target rotations (B, 3, 3) of the source points (N, 3)."""
+    from toolgen_model.losses import rotation_loss
+
+    torch.manual_seed(0)
+    net = ToolGenNet(ModelConfig(**{**TINY.to_dict(), "rotation_modes": modes}))
+    optimiser = torch.optim.Adam(net.reset_rotation.parameters(), lr=1e-2)
+    conditions, sources = condition.expand(len(targets), -1), source.expand(len(targets), -1, -1)
+    for _ in range(400):
+        optimiser.zero_grad()
+        rotation_loss(net, conditions, sources, targets)[0].backward()
+        optimiser.step()
+    return net
+
+
+def test_the_source_rotation_head_learns_a_tools_turn_and_both_turns_of_a_symmetric_one():
+    """A rod-like source (long x, thin z); its reset turns it 90 degrees about x (tall and thin along y), and a
+    mirror-symmetric tool's reset is that turn or the turn 180 degrees further about x. One candidate learns the
+    single turn and the source starts the flow turned by it; two candidates learn both turns of the symmetric
+    tool, and samples take each, none a blend."""
+    from toolgen_common.geometry import axis_angle_to_matrix
+
+    g = torch.Generator().manual_seed(3)
+    source = torch.randn(64, 3, generator=g) * torch.tensor([0.4, 0.1, 0.02])
+    condition = torch.randn(1, TINY.condition_width, generator=g)
+    turn = axis_angle_to_matrix(torch.tensor([torch.pi / 2, 0.0, 0.0]))
+    flipped = turn @ axis_angle_to_matrix(torch.tensor([torch.pi, 0.0, 0.0]))
+
+    def error(R, target):  # mean distance of the source points turned by R and by the target
+        return (source @ R.transpose(-1, -2) - source @ target.T).norm(dim=-1).mean(-1)
+
+    single = _fit_rotations(1, turn.expand(8, -1, -1), condition, source)
+    assert error(single.sample_rotation(condition)[0], turn) < 0.01
+    x0 = single.reset_source(source[None], condition, g, centre=torch.zeros(1, 3))
+    assert (x0[0] - source @ turn.T).norm(dim=-1).mean() < 2 * TINY.noise_std  # the jitter's size, not the turn's
+    both = _fit_rotations(2, torch.stack([turn, flipped]).repeat(8, 1, 1), condition, source)
+    samples = both.sample_rotation(condition.expand(200, -1), torch.Generator().manual_seed(2))
+    near_turn, near_flip = error(samples, turn) < 0.02, error(samples, flipped) < 0.02
+    assert near_turn.sum() > 40 and near_flip.sum() > 40 and (near_turn | near_flip).all()
+
+
 def test_a_checkpoint_written_before_centre_modes_existed_loads_and_starts_a_fine_tune(tiny_dataset, tmp_path):
     save_model(tmp_path / "m.pt", ToolGenNet(TINY), {"note": "old"})
     payload = torch.load(tmp_path / "m.pt", weights_only=False)
@@ -134,6 +176,14 @@ def test_a_checkpoint_written_before_centre_modes_existed_loads_and_starts_a_fin
     for name, value in loaded.state_dict().items():
         if not name.startswith("reset_centre."):
             torch.testing.assert_close(mixture.state_dict()[name], value, rtol=0, atol=1e-6)
+    # ... and with a source-rotation head: a new head, every other weight the checkpoint's.
+    turned = ModelConfig(**{**three.to_dict(), "rotation_modes": 2})
+    train(tiny_dataset, tmp_path / "turned", turned, frozen, init=tmp_path / "m.pt")
+    rotating, _ = load_model(tmp_path / "turned" / "model.pt")
+    assert rotating.rotation_candidates(torch.zeros(2, 32))[0].shape == (2, 2, 3, 3)
+    for name, value in loaded.state_dict().items():
+        if not name.startswith("reset_centre."):
+            torch.testing.assert_close(rotating.state_dict()[name], value, rtol=0, atol=1e-6)
     with pytest.raises(CheckpointError, match="model config differs"):
         train(tiny_dataset, tmp_path / "wide", ModelConfig(**{**three.to_dict(), "path_width": 40}), frozen,
               init=tmp_path / "m.pt")  # fmt: skip
