@@ -109,6 +109,15 @@ def orthonormalise(R: torch.Tensor) -> torch.Tensor:
     return U @ D @ Vh
 
 
+def rotation_from_6d(x: torch.Tensor) -> torch.Tensor:
+    """(..., 6) -> rotations (..., 3, 3): the first two columns by Gram-Schmidt of the two 3-vectors, the third
+    their cross product (a continuous parameterisation of SO(3), Zhou et al. 2019)."""
+    first = torch.nn.functional.normalize(x[..., :3], dim=-1)
+    second = x[..., 3:]
+    second = torch.nn.functional.normalize(second - (first * second).sum(-1, keepdim=True) * first, dim=-1)
+    return torch.stack([first, second, torch.linalg.cross(first, second)], dim=-1)
+
+
 def principal_frame(points: torch.Tensor) -> torch.Tensor:
     """Rotations R (B, 3, 3) whose columns are the principal axes of centred clouds (B, N, 3), largest variance
     first, each axis signed so the third moment along it is positive; right-handed."""

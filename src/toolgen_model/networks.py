@@ -19,6 +19,7 @@ import math
 import torch
 from torch import nn
 
+from toolgen_common.geometry import rotation_from_6d
 from toolgen_model.config import ModelConfig
 from toolgen_model.pointnet2 import PointNet2Encoder, PointNet2Segmentation, PointNetEncoder, mlp
 from toolgen_model.scene import labels
@@ -52,15 +53,6 @@ def time_features(t: torch.Tensor) -> torch.Tensor:
     freqs = math.pi * 2.0 ** torch.arange(TIME_FREQUENCIES, dtype=t.dtype, device=t.device)
     angles = t[:, None] * freqs
     return torch.cat([angles.sin(), angles.cos()], dim=-1)
-
-
-def rotation_from_6d(x: torch.Tensor) -> torch.Tensor:
-    """(..., 6) -> rotations (..., 3, 3): the first two columns by Gram-Schmidt of the two 3-vectors, the third
-    their cross product (a continuous parameterisation of SO(3), Zhou et al. 2019)."""
-    first = nn.functional.normalize(x[..., :3], dim=-1)
-    second = x[..., 3:]
-    second = nn.functional.normalize(second - (first * second).sum(-1, keepdim=True) * first, dim=-1)
-    return torch.stack([first, second, torch.linalg.cross(first, second)], dim=-1)
 
 
 def draw_mode(logits: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
@@ -168,7 +160,9 @@ class ToolGenNet(nn.Module):
     def sample_rotation(self, condition: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """A source rotation (B, 3, 3) per condition: a candidate drawn by its weight."""
         rotations, logits = self.rotation_candidates(condition)
-        pick = draw_mode(logits, generator) if rotations.shape[1] > 1 else torch.zeros(len(logits), dtype=torch.long)
+        if rotations.shape[1] == 1:
+            return rotations[:, 0]
+        pick = draw_mode(logits, generator)
         return rotations[torch.arange(len(pick)), pick]
 
     def reset_source(
