@@ -157,12 +157,14 @@ class ToolGenNet(nn.Module):
         logits = out[:, 6 * K :] if K > 1 else torch.zeros(out.shape[0], 1, dtype=out.dtype)
         return rotation_from_6d(out[:, : 6 * K].reshape(-1, K, 6)), logits
 
-    def sample_rotation(self, condition: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        """A source rotation (B, 3, 3) per condition: a candidate drawn by its weight."""
+    def sample_rotation(
+        self, condition: torch.Tensor, generator: torch.Generator | None = None, likeliest: bool = False
+    ) -> torch.Tensor:
+        """A source rotation (B, 3, 3) per condition: a candidate drawn by its weight, or the heaviest one."""
         rotations, logits = self.rotation_candidates(condition)
         if rotations.shape[1] == 1:
             return rotations[:, 0]
-        pick = draw_mode(logits, generator)
+        pick = logits.argmax(-1) if likeliest else draw_mode(logits, generator)
         return rotations[torch.arange(len(pick)), pick]
 
     def reset_source(

@@ -154,7 +154,9 @@ class ToolGenPlanner:
             condition = net.reset_condition(scene.expand(V, -1), own).repeat_interleave(K, 0)
             points = torch.from_numpy(resample(tools[chosen], model.generated_points, rng))[None].expand(V, -1, -1)
             source = canonical_tool(points, radius.expand(V), frames).repeat_interleave(K, 0)
-            x0 = net.reset_source(source, condition, g)
+            likeliest = model.rotation_modes > 0 and config.rotation_pick == "likeliest"
+            rotation = net.sample_rotation(condition, likeliest=True) if likeliest else None  # None: drawn
+            x0 = net.reset_source(source, condition, g, rotation=rotation)
             # Ranking needs only part of each sample: its first rank_generated_points (a random subset) are
             # generated first; the kept sample's other points follow (points flow independently).
             ranked = len(x0) > 1

@@ -156,6 +156,12 @@ def test_the_source_rotation_head_learns_a_tools_turn_and_both_turns_of_a_symmet
     samples = both.sample_rotation(condition.expand(200, -1), torch.Generator().manual_seed(2))
     near_turn, near_flip = error(samples, turn) < 0.02, error(samples, flipped) < 0.02
     assert near_turn.sum() > 40 and near_flip.sum() > 40 and (near_turn | near_flip).all()
+    # Seen three times as often, the turn outweighs its flip: the likeliest pick is always the turn.
+    uneven = _fit_rotations(2, torch.stack([turn, turn, turn, flipped]).repeat(4, 1, 1), condition, source)
+    picks = uneven.sample_rotation(condition.expand(50, -1), torch.Generator().manual_seed(2), likeliest=True)
+    assert (error(picks, turn) < 0.02).all()
+    drawn = uneven.sample_rotation(condition.expand(200, -1), torch.Generator().manual_seed(2))
+    assert 10 < (error(drawn, flipped) < 0.02).sum() < 100  # drawn by weight, the flip comes up too
 
 
 def test_a_checkpoint_written_before_centre_modes_existed_loads_and_starts_a_fine_tune(tiny_dataset, tmp_path):
