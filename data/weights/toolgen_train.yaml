@@ -5,6 +5,7 @@
 # its default.
 model:
   centre_modes: 3  # a Roll sheet near the dough's centre can be reached from either side (README, "Measured here")
+  rotation_modes: 4  # the source turned into the reset orientation (README, "G_reset's knife"; not yet run from scratch)
 train:
   epochs: 85
   learning_rate: 0.001

@@ -8,7 +8,7 @@ background thread when the node starts; a request that arrives meanwhile waits f
 A missing or corrupt weights file is answered MODEL_NOT_LOADED with the path and the problem; the node stays up.
 Requests queue (`queue_depth` deep, reliable) and are planned one at a time.
 
-Parameters: weights, reset_samples, path_start, load_wait_s, queue_depth, threads.
+Parameters: weights, reset_samples, path_start, rotation_pick, load_wait_s, queue_depth, threads.
 Run: `python -m toolgen_planner.node` (or `toolgen launch planner`).
 """
 
@@ -168,9 +168,11 @@ class PlannerNode(Node):
         samples = self.declare_parameter("reset_samples", PlannerConfig.reset_samples).value
         threads = self.declare_parameter("threads", PlannerConfig.threads).value
         path_start = self.declare_parameter("path_start", PlannerConfig.path_start).value
+        rotation_pick = self.declare_parameter("rotation_pick", PlannerConfig.rotation_pick).value
         self._load_wait_s = float(self.declare_parameter("load_wait_s", 60.0).value)
         depth = int(self.declare_parameter("queue_depth", 1000).value)
-        self._config = PlannerConfig(weights=weights, reset_samples=samples, threads=threads, path_start=path_start)
+        self._config = PlannerConfig(weights=weights, reset_samples=samples, threads=threads, path_start=path_start,
+                                     rotation_pick=rotation_pick)  # fmt: skip
         self._planner = None
         self._load_error = ""
         self._loaded = threading.Event()
