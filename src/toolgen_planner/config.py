@@ -118,10 +118,11 @@ class PlannerConfig:
     # Heun steps of G_reset (0: the model's own, 10 for the shipped weights). 5 halves the generation for +0.02 mm of
     # validation Chamfer (held-out demos, full clouds 10.06 -> 10.08 mm, camera views 10.20 -> 10.23; 4: 10.22).
     sampling_steps: int = 5
-    # Weights with a source-rotation head (ModelConfig.rotation_modes > 1): every sample's source is turned by
-    # the heaviest candidate ("likeliest") or by one drawn by its weight ("drawn"). The ranking cannot tell a turned
-    # tool from a right one (both are the tool's own shape), while the heaviest candidate was right in the held-out
-    # demos where draws were wrong a third of the time (see the README's "G_reset's knife").
+    # Weights with a source-rotation head (ModelConfig.rotation_modes > 0): every sample's source is turned by
+    # the heaviest candidate ("likeliest") or by one drawn by its weight ("drawn"; the same with one candidate).
+    # The ranking cannot tell a turned tool from a right one (both are the tool's own shape), while the heaviest
+    # candidate was right in the held-out demos where draws were wrong a third of the time (README, "G_reset's
+    # knife").
     rotation_pick: str = "likeliest"
     seed: int = 0  # requests with seed 0 use this one
     # G_path's P^gen_0: "aligned", the real tool's cloud at T_0 (beyond the paper: the trajectory is then one the
