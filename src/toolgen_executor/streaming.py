@@ -201,8 +201,9 @@ class StreamingCore:
             now = self.port.clock() - start
             fresh = fresh_samples(trajectory.t[i:], now - dt)  # a sample more than one period late is stale
             i = i + int(fresh[0]) if fresh.size else last  # the final (rest) sample is always sent
-            delay = trajectory.t[i] - ahead - now
-            if delay > 0:
+            # until the sample is due (to a microsecond): a sleep may end early (rclpy's on a ROS clock, when the clock
+            # changes), and a sample sent early runs the stream ahead of the arm
+            while (delay := trajectory.t[i] - ahead - (self.port.clock() - start)) > 1e-6:
                 self.port.sleep(delay)
             self._send(trajectory.q[i], trajectory.dq[i], start + float(trajectory.t[i]))
             while next_waypoint < len(waypoints) and trajectory.t[i] >= waypoints[next_waypoint] - 1e-9:

@@ -105,6 +105,15 @@ def test_a_goal_streams_every_sample_in_time_and_reports_each_waypoint(planner, 
     assert_continuous_and_within_limits(arm)
 
 
+def test_a_sleep_that_wakes_early_never_sends_a_sample_before_it_is_due(planner, sweep):
+    """rclpy's sleep on a ROS clock can return before its time; the stream must wait on, not run ahead."""
+    arm = SimulatedArm(Q_READY)
+    arm.sleep = lambda seconds: setattr(arm, "t", arm.t + min(max(seconds, 0.0), 0.002))  # wakes after 2 ms at most
+    outcome, plan = make_core(arm, planner).run(sweep)
+    assert outcome is Outcome.OK and len(arm.sent) == len(plan.trajectory.t)
+    assert (np.array(arm.sent_at) >= np.array([due for due, _, _ in arm.sent]) - 1e-6).all()
+
+
 def test_cancel_brings_the_arm_to_rest_smoothly(planner, sweep):
     arm = SimulatedArm(Q_READY)
     outcome, plan = make_core(arm, planner).run(sweep, cancel_requested=lambda: len(arm.sent) >= 40)
