@@ -7,6 +7,7 @@ from collections.abc import Callable
 
 import rclpy
 from rclpy.executors import Executor, ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
 from toolgen_common.validation import ConfigError
@@ -17,6 +18,8 @@ def run_node(make_node: Callable[[], Node], args=None, executor: Callable[[], Ex
 
     executor: a factory of the executor to spin with (default: rclpy.spin's single-threaded one).
     A ConfigError while building the node (an invalid parameter) exits with status 2 and the message.
+    rclpy's signal handler shuts the context down from another thread; a spin building its wait set just then
+    raises RCLError ("the given context is not valid"): that is a shutdown too, not a failure.
     """
     rclpy.init(args=args)
     node = None
@@ -30,6 +33,9 @@ def run_node(make_node: Callable[[], Node], args=None, executor: Callable[[], Ex
             spinner.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except _rclpy.RCLError:
+        if rclpy.ok():  # the context is still up: a real failure
+            raise
     except ConfigError as exc:  # an invalid parameter: say which, without a traceback
         print(f"invalid parameter: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
