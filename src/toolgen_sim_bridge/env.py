@@ -204,7 +204,7 @@ class DoughSim:
 
     def grid_mass(self) -> np.ndarray:
         """(B,) total grid mass of the last substep's particle-to-grid transfer [kg]."""
-        return self.solver.grid_m.to_numpy().sum(axis=(1, 2, 3))
+        return self.solver.grid_in.to_numpy()[..., 3].sum(axis=(1, 2, 3))
 
     def particle_mass(self) -> np.ndarray:
         return self.solver.p_vol.to_numpy().astype(np.float64) * self.solver.density * self.config.n_particles

@@ -30,6 +30,12 @@ WARM_SVD_TOLERANCE = 1e-7
 
 
 @ti.func
+def momentum_and_mass(momentum, mass):
+    """A grid node's scatter value: momentum in x, y, z and mass in w."""
+    return ti.Vector([momentum[0], momentum[1], momentum[2], mass])
+
+
+@ti.func
 def quat_to_matrix(q):
     """(x, y, z, w) unit quaternion -> rotation matrix."""
     x, y, z, w = q[0], q[1], q[2], q[3]
@@ -160,8 +166,9 @@ class MPMSolver:
         self.v = ti.field(vec, shape=(B, F, N), needs_grad=g)
         self.C = ti.field(mat, shape=(B, F, N), needs_grad=g)
         self.F = ti.field(mat, shape=(B, F, N), needs_grad=g)
-        self.grid_v_in = ti.field(vec, shape=(B, n, n, n), needs_grad=g)
-        self.grid_m = ti.field(ti.f32, shape=(B, n, n, n), needs_grad=g)
+        # The scatter's target, momentum (x, y, z) and mass (w) of a node in one 16-byte vector: one read-modify-write
+        # per node and particle instead of two (P2G 1.03-1.05x at B = 1).
+        self.grid_in = ti.field(ti.types.vector(4, ti.f32), shape=(B, n, n, n), needs_grad=g)
         self.grid_v_out = ti.field(vec, shape=(B, n, n, n), needs_grad=g)
         # Per-substep scratch (reverse mode recomputes it): trial deformation, its SVD, scatter matrix.
         self.F_trial = ti.field(mat, shape=(B, N), needs_grad=g)
@@ -224,9 +231,8 @@ class MPMSolver:
     # ---- kernels ----------------------------------------------------------------------------------
     @ti.kernel
     def clear_grid(self):
-        for b, i, j, k in self.grid_m:
-            self.grid_v_in[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
-            self.grid_m[b, i, j, k] = 0.0
+        for b, i, j, k in self.grid_in:
+            self.grid_in[b, i, j, k] = ti.Vector.zero(ti.f32, 4)
             # Nodes below the mass threshold are not written by grid_op, yet g2p may weigh them (by ~0):
             # stale values from an earlier substep or episode would make rollouts depend on history.
             self.grid_v_out[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
@@ -236,8 +242,7 @@ class MPMSolver:
         """clear_grid on the cells the last substep wrote (box): the grid is zero again everywhere."""
         for b, i, j in ti.ndrange(self.B, (self.box[0, 0], self.box[0, 1]), (self.box[1, 0], self.box[1, 1])):
             for k in range(self.box[2, 0], self.box[2, 1]):
-                self.grid_v_in[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
-                self.grid_m[b, i, j, k] = 0.0
+                self.grid_in[b, i, j, k] = ti.Vector.zero(ti.f32, 4)
                 self.grid_v_out[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
 
     @ti.kernel
@@ -249,8 +254,7 @@ class MPMSolver:
         """Zero the grid's gradients on this substep's cells (box): its reverse pass reads no others."""
         for b, i, j in ti.ndrange(self.B, (self.box[0, 0], self.box[0, 1]), (self.box[1, 0], self.box[1, 1])):
             for k in range(self.box[2, 0], self.box[2, 1]):
-                self.grid_v_in.grad[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
-                self.grid_m.grad[b, i, j, k] = 0.0
+                self.grid_in.grad[b, i, j, k] = ti.Vector.zero(ti.f32, 4)
                 self.grid_v_out.grad[b, i, j, k] = ti.Vector.zero(ti.f32, 3)
 
     @ti.kernel
@@ -404,11 +408,10 @@ class MPMSolver:
             dpos = (ti.cast(offset, ti.f32) - fx) * self.dx
             node = base + offset
             if ti.static(atomic):
-                self.grid_v_in[b, node] += weight * (momentum + affine @ dpos)
-                self.grid_m[b, node] += weight * p_mass
+                self.grid_in[b, node] += weight * momentum_and_mass(momentum + affine @ dpos, p_mass)
             else:
-                self.grid_v_in[b, node] = self.grid_v_in[b, node] + weight * (momentum + affine @ dpos)
-                self.grid_m[b, node] = self.grid_m[b, node] + weight * p_mass
+                scattered = weight * momentum_and_mass(momentum + affine @ dpos, p_mass)
+                self.grid_in[b, node] = self.grid_in[b, node] + scattered
 
     @ti.kernel
     def p2g(self, f_in: ti.i32):
@@ -544,9 +547,10 @@ class MPMSolver:
         """Momentum to velocity, gravity, the tool, the table and the walls at one grid node."""
         dt, gravity, table_friction = self.params[3], self.params[4], self.params[5]
         origin = ti.Vector([self.origin[0], self.origin[1], self.origin[2]])
-        m = self.grid_m[b, i, j, k]
+        node = self.grid_in[b, i, j, k]
+        m = node[3]
         if m > 1e-15:
-            v = self.grid_v_in[b, i, j, k] / m
+            v = ti.Vector([node[0], node[1], node[2]]) / m
             v[2] -= dt * gravity
             if self.tool_active[b]:
                 v = self.collide(b, slot, origin + ti.Vector([i, j, k]) * self.dx, v)
@@ -564,7 +568,7 @@ class MPMSolver:
 
     @ti.kernel
     def grid_op(self, slot: ti.i32):
-        for b, i, j, k in self.grid_m:
+        for b, i, j, k in self.grid_v_out:
             self.grid_node(b, i, j, k, slot)
 
     @ti.func
