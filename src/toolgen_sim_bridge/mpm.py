@@ -25,8 +25,9 @@ JACOBI_SWEEPS = 4
 # over a few environments runs mostly on one thread: the loops with one task per environment (or per part of one) run
 # over CPU_SPREAD indices per task and act on every CPU_SPREAD-th, which puts the tasks on different threads.
 CPU_SPREAD = 512
-# Relative off-diagonal left by the warm-started SVD: F is rebuilt as closely as by four cold sweeps (~1e-6).
-WARM_SVD_TOLERANCE = 1e-7
+# Relative off-diagonal left by the warm-started SVD (F is rebuilt to about that per substep). 1e-5 runs the substep
+# 1.07-1.09x faster than 1e-7 (f32's rounding), Roll's particles within 0.04 mm after 49 steps; 1e-4 moved them 2 mm.
+WARM_SVD_TOLERANCE = 1e-5
 
 
 @ti.func
