@@ -168,7 +168,7 @@ class MPMSolver:
         self.C = ti.field(mat, shape=(B, F, N), needs_grad=g)
         self.F = ti.field(mat, shape=(B, F, N), needs_grad=g)
         # The scatter's target, momentum (x, y, z) and mass (w) of a node in one 16-byte vector: one read-modify-write
-        # per node and particle instead of two (P2G 1.03-1.05x at B = 1).
+        # per node and particle instead of two (the substep 1.03-1.04x faster at B = 1, bit for bit the same).
         self.grid_in = ti.field(ti.types.vector(4, ti.f32), shape=(B, n, n, n), needs_grad=g)
         self.grid_v_out = ti.field(vec, shape=(B, n, n, n), needs_grad=g)
         # Per-substep scratch (reverse mode recomputes it): trial deformation, its SVD, scatter matrix.
