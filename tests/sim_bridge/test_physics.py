@@ -289,10 +289,12 @@ def test_the_split_scatter_of_one_environment_equals_the_atomic_scatter(DoughSim
     s.clear_grid()
     s.clear_and_update_particles(f, 1 - f)
     s.p2g_by_env(f)
-    split = [s.grid_in.to_numpy()[..., 3], s.grid_in.to_numpy()[..., :3]]
+    grid = s.grid_in.to_numpy()
+    split = [grid[..., 3], grid[..., :3]]
     s.clear_grid()
     s.p2g(f)
-    atomic = [s.grid_in.to_numpy()[..., 3], s.grid_in.to_numpy()[..., :3]]
+    grid = s.grid_in.to_numpy()
+    atomic = [grid[..., 3], grid[..., :3]]
     for ours, reference in zip(split, atomic, strict=True):
         assert np.abs(reference).max() > 0
         assert np.abs(ours - reference).max() <= 1e-5 * np.abs(reference).max()
