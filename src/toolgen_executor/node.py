@@ -20,7 +20,10 @@ Parameters:
   ahead, the bridge applies commands at their stamps). An invalid value stops the node with a message naming it.
   use_sim_time       (rclpy's own) true: streaming, stamps and joint_states freshness run on /clock (the sim
                      bridge's simulated time), so a simulator slower than real time is followed, not aborted;
-                     a stopped /clock pauses the executor with the simulation.
+                     a stopped /clock pauses the executor with the simulation. A goal waits (wall time, up
+                     to joint_state_timeout_s) for the first /clock, else ends NO_ROBOT_STATE naming /clock:
+                     until then ROS time reads 0, and a stream timed on it would skip to its end once the clock
+                     is heard, or never move.
 Robot state: sensor_msgs/JointState on `joint_states` (names panda_joint1..7).
 Run: `python -m toolgen_executor.node` (or in a graph with `toolgen launch`).
 """
@@ -130,6 +133,19 @@ class ExecutorNode(Node):
         """Read once per stream how far ROS time is from the streaming clock, so that command stamps keep
         the planned spacing exactly (reading both clocks per sample would add their jitter to every interval)."""
         self._stamp_offset_ns = 0 if self._sim_time else self.get_clock().now().nanoseconds - time.monotonic_ns()
+
+    def _wait_for_clock(self) -> None:
+        """With use_sim_time, wait up to joint_state_timeout_s of wall time for the first /clock (ROS time reads
+        0 until one arrives; a simulator's clock that starts at 0 moves on at its next tick)."""
+        timeout = self.config.joint_state_timeout_s
+        deadline = time.monotonic() + timeout
+        while self.get_clock().now().nanoseconds == 0:
+            if time.monotonic() >= deadline:
+                raise NoRobotStateError(
+                    f"use_sim_time is true but no /clock arrived within {timeout:g} s: is the simulator running "
+                    "(the sim bridge's clock starts at its first reset)?"
+                )
+            time.sleep(0.01)
 
     def _ros_sleep(self, seconds: float) -> None:
         self.get_clock().sleep_for(RosDuration(seconds=seconds))
@@ -256,6 +272,8 @@ class ExecutorNode(Node):
         ticket = self._tickets.pop(bytes(goal_handle.goal_id.uuid))
         try:
             goal = self._parse_goal(goal_handle.request)
+            if self._sim_time:
+                self._wait_for_clock()
             outcome, _ = self.core.run(goal, lambda: goal_handle.is_cancel_requested, feedback, ticket)
             result.success = outcome is Outcome.OK
             result.error_code, result.message = _OUTCOME_CODES[outcome], outcome.value

@@ -331,9 +331,10 @@ def test_a_goal_after_the_robot_stopped_publishing_gets_no_robot_state_and_nothi
             robot.stop()
 
 
-def test_with_use_sim_time_the_executor_streams_on_the_simulated_clock(tmp_path):
-    """A /clock at half of real time (a simulator slower than real time): the goal ends OK, its commands are
-    stamped in simulated time, and it takes about twice the plan's duration of wall time."""
+def test_with_use_sim_time_the_executor_waits_for_the_clock_then_streams_on_it(tmp_path):
+    """Before any /clock a goal ends NO_ROBOT_STATE naming /clock and nothing is sent. Then a /clock at half of real
+    time (a simulator slower than real time): the goal ends OK, its commands are stamped in simulated time and
+    arrive over about twice the plan's duration of wall time."""
     from rosgraph_msgs.msg import Clock
 
     with lease_free_domain() as domain:
@@ -351,25 +352,28 @@ def test_with_use_sim_time_the_executor_streams_on_the_simulated_clock(tmp_path)
                 clock_pub.publish(Clock(clock=RosTime(nanoseconds=sim_ns).to_msg()))
                 time.sleep(0.005)
 
-        threading.Thread(target=tick, daemon=True).start()
         robot = NodeProcess(str(ECHO_ROBOT), *map(str, Q_READY), log_path=tmp_path / "robot.log", env=env)
         node = NodeProcess(
-            "toolgen_executor.node", "--ros-args", "-p", "use_sim_time:=true", "-p", "joint_state_timeout_s:=15.0",
+            "toolgen_executor.node", "--ros-args", "-p", "use_sim_time:=true", "-p", "joint_state_timeout_s:=5.0",
             log_path=tmp_path / "executor.log", env=env,
         )  # fmt: skip
         try:
             robot.wait_for_output("echo robot ready")
             node.wait_for_output("serving")
-            commands = []
-            start = time.monotonic()
-            result = run_goal_in_domain(
-                domain.domain_id, make_goal(period=0.05), [("joint_command", JointState, commands.append)]
-            )
-            wall_s = time.monotonic() - start - 3.0  # less the client's 1 s discovery wait and 2 s tail
+            commands = []  # (wall time of receipt, message)
+            record = [("joint_command", JointState, lambda m: commands.append((time.monotonic(), m)))]
+            result = run_goal_in_domain(domain.domain_id, make_goal(period=0.05), record)
+            print(f"no clock: {result.error_code} {result.message!r}, {len(commands)} commands")
+            assert result.error_code == R.NO_ROBOT_STATE and "/clock" in result.message, result.message
+            assert commands == []
+
+            threading.Thread(target=tick, daemon=True).start()
+            result = run_goal_in_domain(domain.domain_id, make_goal(period=0.05), record)
             assert result.error_code == R.OK, result.message
-            stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in commands])
-            sim_s = stamps[-1] - stamps[0]
-            print(f"sim time: plan {sim_s:.2f} s simulated, {wall_s:.2f} s wall")
+            received = np.array([t for t, _ in commands])
+            stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for _, m in commands])
+            sim_s, wall_s = stamps[-1] - stamps[0], received[-1] - received[0]
+            print(f"sim time: plan {sim_s:.2f} s simulated, received over {wall_s:.2f} s wall")
             assert 2.0 < sim_s < 5.0  # the 51-waypoint plan at 0.05 s, in simulated seconds
             assert wall_s > 1.6 * sim_s  # followed the half-speed clock
         finally:
