@@ -13,13 +13,13 @@ import time
 from pathlib import Path
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import PointCloud2
 
 from toolgen_common.cli_support import EXIT_BAD_INPUT
 from toolgen_common.interfaces import DOUGH_CLOUD_TOPIC, GOAL_CLOUD_TOPIC, TOOL_CLOUD_TOPIC
+from toolgen_common.node_main import ends_quietly_on_shutdown
 from toolgen_perception.bags import CloudBagWriter
 
 RECORD_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -62,10 +62,9 @@ def main(argv: list[str] | None = None) -> None:
     node = CloudRecorderNode(writer, options.topics)
     deadline = time.monotonic() + options.duration if options.duration > 0 else float("inf")
     try:
-        while rclpy.ok() and time.monotonic() < deadline and not (options.count and writer.count >= options.count):
-            rclpy.spin_once(node, timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        with ends_quietly_on_shutdown():
+            while rclpy.ok() and time.monotonic() < deadline and not (options.count and writer.count >= options.count):
+                rclpy.spin_once(node, timeout_sec=0.1)
     finally:
         writer.close()
         print(f"cloud_recorder: wrote {writer.count} message(s) to {options.out}", file=sys.stderr)

@@ -101,6 +101,25 @@ def test_record_then_publish_from_the_bag(tmp_path):
         replay.stop()
 
 
+def test_ctrl_c_ends_a_recording_with_its_bag_closed(tmp_path):
+    np.save(tmp_path / "goal.npy", np.random.default_rng(2).uniform(-0.05, 0.05, (500, 3)).astype(np.float32))
+    publisher = NodeProcess("toolgen_app.cli", "clouds", "publish", str(tmp_path / "goal.npy"),
+                            "--topic", "/goal_cloud", log_path=tmp_path / "pub.log")  # fmt: skip
+    recorder = NodeProcess("toolgen_app.cli", "clouds", "record", "--out", str(tmp_path / "bag"),
+                           "--topics", "/goal_cloud", log_path=tmp_path / "record.log")  # fmt: skip
+    try:
+        publisher.wait_for_output("published 500 points")
+        recorder.wait_for_output("recorded 500 points")
+        assert recorder.stop() == 0, recorder.output()  # SIGINT, as Ctrl-C
+        assert "wrote 1 message(s)" in recorder.output() and "Traceback" not in recorder.output(), recorder.output()
+    finally:
+        recorder.stop()
+        publisher.stop()
+    info = run_cli("clouds", "info", str(tmp_path / "bag"))
+    assert info.returncode == 0, info.stderr
+    assert json.loads(info.stdout)["topics"]["/goal_cloud"]["count"] == 1
+
+
 def test_perceive_on_files_prints_a_json_summary(tmp_path):
     result = run_cli("perceive", "--synthetic", str(tmp_path), "--out-dough", str(tmp_path / "dough.ply"),
                      "--out-tool", str(tmp_path / "tool.ply"))  # fmt: skip
