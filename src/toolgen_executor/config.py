@@ -107,6 +107,9 @@ class ExecutorConfig:
     tracking_abort_m: float = 0.03  # the tool further than this from its commanded path aborts the goal
     tracking_window_s: float = 0.3  # how far back a measurement may match the commanded path (its latency)
     joint_state_timeout_s: float = 2.0  # joint_states older than this: the robot is gone
+    # use_sim_time only: a /clock that stands still this long in wall time (none yet, or a simulator that
+    # stopped) ends the goal; a slower clock is followed, however slow
+    clock_timeout_s: float = 10.0
     path_tolerance_m: float = 0.005  # the smoothed tool motion may leave the planned path by this much
     base_frame: str = "panda_link0"
     # joint_state output: send each sample this long before its stamp, for a consumer that applies commands at
@@ -122,6 +125,7 @@ class ExecutorConfig:
         check_range("tracking_abort_m", self.tracking_abort_m, 0.0, 10.0, low_inclusive=False)
         check_range("tracking_window_s", self.tracking_window_s, 0.0, 10.0)
         check_range("joint_state_timeout_s", self.joint_state_timeout_s, 0.0, 60.0, low_inclusive=False)
+        check_range("clock_timeout_s", self.clock_timeout_s, 0.0, 600.0, low_inclusive=False)
         check_range("path_tolerance_m", self.path_tolerance_m, 0.0, 1.0, low_inclusive=False)
         check_range("send_ahead_s", self.send_ahead_s, 0.0, 2.0)
         if self.send_ahead_s > 0 and self.output_mode != "joint_state":

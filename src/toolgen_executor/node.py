@@ -14,16 +14,16 @@ Parameters:
                      cartesian: geometry_msgs/PoseStamped flange goals on `cartesian_goal` every waypoint period
                      (the paper's way, for a Cartesian impedance controller).
   control_rate_hz, limit_scale, num_waypoints, tracking_abort_m, tracking_window_s,
-  joint_state_timeout_s, base_frame, send_ahead_s: the fields of `ExecutorConfig` (toolgen_executor/config.py),
-  with its defaults (100 Hz, 0.5 of Franka's velocity/acceleration/jerk limits, H+1 = 51 poses (0: any number),
-  30 mm, 0.3 s, 2.0 s, panda_link0, 0 s: each joint_state sample sent at its stamp; the sim graph sends 0.25 s
-  ahead, the bridge applies commands at their stamps). An invalid value stops the node with a message naming it.
+  joint_state_timeout_s, clock_timeout_s, base_frame, send_ahead_s: the fields of `ExecutorConfig`
+  (toolgen_executor/config.py), with its defaults (100 Hz, 0.5 of Franka's velocity/acceleration/jerk limits,
+  H+1 = 51 poses (0: any number), 30 mm, 0.3 s, 2.0 s, 10 s, panda_link0, 0 s: each joint_state sample sent at
+  its stamp; the sim graph sends 0.25 s ahead, the bridge applies commands at their stamps). An invalid value
+  stops the node with a message naming it.
   use_sim_time       (rclpy's own) true: streaming, stamps and joint_states freshness run on /clock (the sim
                      bridge's simulated time), so a simulator slower than real time is followed, not aborted;
-                     a stopped /clock pauses the executor with the simulation. A goal waits (wall time, up
-                     to joint_state_timeout_s) for the first /clock, else ends NO_ROBOT_STATE naming /clock:
-                     until then ROS time reads 0, and a stream timed on it would skip to its end once the clock
-                     is heard, or never move.
+                     a /clock that stands still clock_timeout_s (10 s) of wall time ends the goal
+                     NO_ROBOT_STATE naming /clock: before the first /clock (ROS time reads 0; a stream timed on
+                     it would skip to its end once the clock is heard) or when the simulator stopped.
 Robot state: sensor_msgs/JointState on `joint_states` (names panda_joint1..7).
 Run: `python -m toolgen_executor.node` (or in a graph with `toolgen launch`).
 """
@@ -37,6 +37,7 @@ import numpy as np
 from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import PoseStamped
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.clock import JumpThreshold
 from rclpy.duration import Duration as RosDuration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -79,8 +80,8 @@ _ERROR_CODES = (
 )
 _SMOOTHING_PARAMETERS = ("control_rate_hz", "limit_scale")
 _EXECUTOR_PARAMETERS = (
-    "output_mode", "num_waypoints", "tracking_abort_m", "tracking_window_s", "joint_state_timeout_s", "base_frame",
-    "send_ahead_s",
+    "output_mode", "num_waypoints", "tracking_abort_m", "tracking_window_s", "joint_state_timeout_s",
+    "clock_timeout_s", "base_frame", "send_ahead_s",
 )  # fmt: skip
 
 
@@ -134,21 +135,32 @@ class ExecutorNode(Node):
         the planned spacing exactly (reading both clocks per sample would add their jitter to every interval)."""
         self._stamp_offset_ns = 0 if self._sim_time else self.get_clock().now().nanoseconds - time.monotonic_ns()
 
-    def _wait_for_clock(self) -> None:
-        """With use_sim_time, wait up to joint_state_timeout_s of wall time for the first /clock (ROS time reads
-        0 until one arrives; a simulator's clock that starts at 0 moves on at its next tick)."""
-        timeout = self.config.joint_state_timeout_s
-        deadline = time.monotonic() + timeout
-        while self.get_clock().now().nanoseconds == 0:
-            if time.monotonic() >= deadline:
-                raise NoRobotStateError(
-                    f"use_sim_time is true but no /clock arrived within {timeout:g} s: is the simulator running "
-                    "(the sim bridge's clock starts at its first reset)?"
-                )
-            time.sleep(0.01)
-
     def _ros_sleep(self, seconds: float) -> None:
-        self.get_clock().sleep_for(RosDuration(seconds=seconds))
+        """Sleep `seconds` of /clock time, woken by the tick that reaches it. Raises NoRobotStateError when /clock
+        stands still for clock_timeout_s of wall time, so that a stopped simulator cannot hang a goal."""
+        clock = self.get_clock()
+        until = clock.now() + RosDuration(seconds=seconds)
+        reached = threading.Event()
+        last_tick = time.monotonic()
+
+        def on_tick(_jump) -> None:
+            nonlocal last_tick
+            last_tick = time.monotonic()
+            if clock.now() >= until:
+                reached.set()
+
+        ticks = JumpThreshold(min_forward=RosDuration(nanoseconds=1), min_backward=None, on_clock_change=True)
+        with clock.create_jump_callback(ticks, post_callback=on_tick):
+            while clock.now() < until and not reached.wait(0.1):
+                if time.monotonic() - last_tick > self.config.clock_timeout_s:
+                    raise NoRobotStateError(self._clock_stalled_message())
+
+    def _clock_stalled_message(self) -> str:
+        timeout = self.config.clock_timeout_s
+        if self.get_clock().now().nanoseconds == 0:
+            return (f"use_sim_time is true but no /clock arrived within {timeout:g} s: is the simulator running "
+                    "(the sim bridge's clock starts at its first reset)?")  # fmt: skip
+        return f"/clock stood still for {timeout:g} s of wall time: has the simulator stopped?"
 
     # ---------------------------------------------------------------- robot state
     def _on_joint_state(self, msg: JointState) -> None:
@@ -272,8 +284,8 @@ class ExecutorNode(Node):
         ticket = self._tickets.pop(bytes(goal_handle.goal_id.uuid))
         try:
             goal = self._parse_goal(goal_handle.request)
-            if self._sim_time:
-                self._wait_for_clock()
+            if self._sim_time and self.get_clock().now().nanoseconds == 0:
+                self._ros_sleep(1e-9)  # ROS time reads 0 until the first /clock: wait for it
             outcome, _ = self.core.run(goal, lambda: goal_handle.is_cancel_requested, feedback, ticket)
             result.success = outcome is Outcome.OK
             result.error_code, result.message = _OUTCOME_CODES[outcome], outcome.value

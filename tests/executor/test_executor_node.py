@@ -331,10 +331,11 @@ def test_a_goal_after_the_robot_stopped_publishing_gets_no_robot_state_and_nothi
             robot.stop()
 
 
-def test_with_use_sim_time_the_executor_waits_for_the_clock_then_streams_on_it(tmp_path):
-    """Before any /clock a goal ends NO_ROBOT_STATE naming /clock and nothing is sent. Then a /clock at half of real
-    time (a simulator slower than real time): the goal ends OK, its commands are stamped in simulated time and
-    arrive over about twice the plan's duration of wall time."""
+def test_with_use_sim_time_the_executor_streams_on_the_clock_and_ends_a_goal_when_it_stands_still(tmp_path):
+    """Before any /clock a goal ends NO_ROBOT_STATE naming /clock and nothing is sent. A /clock at half of real time
+    (a simulator slower than real time): the goal ends OK, its commands are stamped in simulated time and arrive over
+    about twice the plan's duration of wall time. A /clock that stops mid-goal (a simulator that died) ends the goal
+    NO_ROBOT_STATE after clock_timeout_s instead of hanging it."""
     from rosgraph_msgs.msg import Clock
 
     with lease_free_domain() as domain:
@@ -343,19 +344,21 @@ def test_with_use_sim_time_the_executor_waits_for_the_clock_then_streams_on_it(t
         rclpy.init(context=context, domain_id=domain.domain_id)
         clock_node = rclpy.create_node("sim_clock", context=context)
         clock_pub = clock_node.create_publisher(Clock, "/clock", 10)
-        stop = threading.Event()
+        ticking, stop = threading.Event(), threading.Event()
 
-        def tick():  # 5 ms of wall time -> 2.5 ms of simulated time
+        def tick():  # 5 ms of wall time -> 2.5 ms of simulated time, while ticking
             sim_ns = 1_000_000_000
             while not stop.is_set():
-                sim_ns += 2_500_000
-                clock_pub.publish(Clock(clock=RosTime(nanoseconds=sim_ns).to_msg()))
+                if ticking.is_set():
+                    sim_ns += 2_500_000
+                    clock_pub.publish(Clock(clock=RosTime(nanoseconds=sim_ns).to_msg()))
                 time.sleep(0.005)
 
+        threading.Thread(target=tick, daemon=True).start()
         robot = NodeProcess(str(ECHO_ROBOT), *map(str, Q_READY), log_path=tmp_path / "robot.log", env=env)
         node = NodeProcess(
-            "toolgen_executor.node", "--ros-args", "-p", "use_sim_time:=true", "-p", "joint_state_timeout_s:=5.0",
-            log_path=tmp_path / "executor.log", env=env,
+            "toolgen_executor.node", "--ros-args", "-p", "use_sim_time:=true", "-p", "joint_state_timeout_s:=15.0",
+            "-p", "clock_timeout_s:=3.0", log_path=tmp_path / "executor.log", env=env,
         )  # fmt: skip
         try:
             robot.wait_for_output("echo robot ready")
@@ -364,10 +367,10 @@ def test_with_use_sim_time_the_executor_waits_for_the_clock_then_streams_on_it(t
             record = [("joint_command", JointState, lambda m: commands.append((time.monotonic(), m)))]
             result = run_goal_in_domain(domain.domain_id, make_goal(period=0.05), record)
             print(f"no clock: {result.error_code} {result.message!r}, {len(commands)} commands")
-            assert result.error_code == R.NO_ROBOT_STATE and "/clock" in result.message, result.message
+            assert result.error_code == R.NO_ROBOT_STATE and "no /clock arrived" in result.message, result.message
             assert commands == []
 
-            threading.Thread(target=tick, daemon=True).start()
+            ticking.set()
             result = run_goal_in_domain(domain.domain_id, make_goal(period=0.05), record)
             assert result.error_code == R.OK, result.message
             received = np.array([t for t, _ in commands])
@@ -376,6 +379,19 @@ def test_with_use_sim_time_the_executor_waits_for_the_clock_then_streams_on_it(t
             print(f"sim time: plan {sim_s:.2f} s simulated, received over {wall_s:.2f} s wall")
             assert 2.0 < sim_s < 5.0  # the 51-waypoint plan at 0.05 s, in simulated seconds
             assert wall_s > 1.6 * sim_s  # followed the half-speed clock
+
+            stalled = []  # the clock stops at the goal's first command
+
+            def stall(msg):
+                ticking.clear()
+                stalled.append(msg)
+
+            start = time.monotonic()
+            stall_record = [("joint_command", JointState, stall)]
+            result = run_goal_in_domain(domain.domain_id, make_goal(period=0.05), stall_record)
+            print(f"stalled clock: {result.error_code} {result.message!r} after {time.monotonic() - start:.1f} s")
+            assert result.error_code == R.NO_ROBOT_STATE and "/clock stood still" in result.message, result.message
+            assert stalled  # it had begun streaming
         finally:
             stop.set()
             node.stop()
