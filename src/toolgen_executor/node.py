@@ -152,6 +152,8 @@ class ExecutorNode(Node):
         ticks = JumpThreshold(min_forward=RosDuration(nanoseconds=1), min_backward=None, on_clock_change=True)
         with clock.create_jump_callback(ticks, post_callback=on_tick):
             while clock.now() < until and not reached.wait(0.1):
+                if not self.context.ok():
+                    raise RuntimeError("ROS shut down during the goal")
                 if time.monotonic() - last_tick > self.config.clock_timeout_s:
                     raise NoRobotStateError(self._clock_stalled_message())
 
