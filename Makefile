@@ -5,7 +5,7 @@ VENV := $(CURDIR)/.venv
 # Keep DDS discovery on this machine unless the caller chose otherwise.
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
-.PHONY: setup demo test test-slow test-ray lint clean demos train train-baselines examples image eval-paper eval-oracle eval-lambda-sweep
+.PHONY: setup demo test test-slow test-ray lint clean demos train train-baselines examples image eval-paper eval-toolgen-shipped eval-oracle eval-lambda-sweep
 
 setup:
 	@bash scripts/setup.sh
@@ -52,6 +52,13 @@ EVAL_METHODS := toolgen tfn-traj bc-joint bc-latent bc-e2e toolgen-reset-bc-late
 eval-paper: setup
 	$(VENV)/bin/toolgen eval --methods $(EVAL_METHODS) --settings novel train random-pose --goals-per-tool 10 \
 		--novel-tools-per-task 3 --workers 2 --out docs/results/paper
+
+# ToolGen alone with the weights shipped now (docs/results/toolgen-shipped): eval-paper's ToolGen episodes again (the
+# same goals, tools and settings: 200 episodes, about 40 min here); resumable. A folder refuses other weights, so
+# after shipping new ones, move the old folder aside (or keep it) and run this again.
+eval-toolgen-shipped: setup
+	$(VENV)/bin/toolgen eval --methods toolgen --settings novel train random-pose --goals-per-tool 10 \
+		--novel-tools-per-task 3 --workers 2 --out docs/results/toolgen-shipped
 
 # The TrajOpt oracle on its own budget (docs/results/oracle): an iteration runs the differentiable simulator at the
 # task's particle count (about 70 s for Roll's 12800 on a quiet thread here, 168 s for the Large scoop's 30976 on
