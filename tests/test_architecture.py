@@ -41,6 +41,7 @@ ROS_ADAPTERS = {
     "toolgen_common.pointcloud2",
     "toolgen_common.ros_conversions",
     "toolgen_common.node_main",
+    "toolgen_common.ros_spin",
     "toolgen_perception.bags",
     "toolgen_planner.client",
     "toolgen_planner.bench_service",  # starts a planner node process and calls it

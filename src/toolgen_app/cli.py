@@ -51,7 +51,8 @@ def _cmd_demo(args) -> int:
 def _cmd_run_task(args) -> int:
     import json
 
-    from toolgen_app.run_task import RunTaskConfig, RunTaskError, run_task
+    from toolgen_app.run_task import RunTaskConfig, run_task
+    from toolgen_app.session import SessionError
 
     config = RunTaskConfig(task=args.task, tool=args.tool or "", tool_mesh=args.tool_mesh or "",
                            tool_mesh_scale=args.scale or 0.0, tool_mesh_longest_side_m=args.longest_side or 0.0,
@@ -60,7 +61,7 @@ def _cmd_run_task(args) -> int:
                            **({"waypoint_period_s": args.waypoint_period} if args.waypoint_period else {}))  # fmt: skip
     try:
         summary = run_task(config, Path(args.out), attach=args.attach)
-    except RunTaskError as exc:
+    except SessionError as exc:
         print(f"toolgen run-task: {exc} (summary: {Path(args.out) / 'summary.json'})", file=sys.stderr)
         return exc.exit_code
     print(json.dumps(summary, indent=2))

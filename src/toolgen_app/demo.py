@@ -13,7 +13,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from toolgen_app.run_task import GraphSession, RunTaskConfig, RunTaskError, run_episode, start_sim_graph, stop_sim_graph
+from toolgen_app.run_task import RunTaskConfig, run_episode
+from toolgen_app.session import GraphSession, SessionError, start_sim_graph, stop_sim_graph
 
 EPISODES = (
     ("training tool", RunTaskConfig(task="roll")),
@@ -40,7 +41,7 @@ def run_demo(out_dir: str = "out/demo") -> int:
             print(f"[demo] episode {k + 1}: {config.task} with the {label}")
             try:
                 results.append((label, run_episode(session, config, folder), None))
-            except RunTaskError as exc:
+            except SessionError as exc:
                 results.append((label, None, str(exc)))
                 print(f"[demo]   failed: {exc}")
     finally:

@@ -14,56 +14,29 @@ The run folder gets summary.json (printed too), plan.json (the planner's answer)
 tool.npy and tool_pose_hint.npy (the request: `toolgen plan` replays it), episode.gif (the fused
 dough and tool as perceived, in the dough frame, with the goal) and recording/ (rosbag2 MCAP of the run's
 topics: the fused clouds, poses, joint states and commands, /clock, the plan as a PoseArray; the raw camera
-clouds with `record_cameras`). `GraphSession` is one client node on the graph; `run_episode` runs one
-episode on it (the demo runs several on one graph); `start_sim_graph` launches `toolgen launch sim`.
+clouds with `record_cameras`). `run_episode` runs one episode on a `toolgen_app.session.GraphSession` (the demo
+runs several on one graph).
 """
 
 from __future__ import annotations
 
 import json
 import os
-import signal
-import subprocess
-import sys
-import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+from toolgen_app.session import GraphSession, SessionError, start_sim_graph, stop_sim_graph
 from toolgen_common import TASKS
 from toolgen_common.cloud_io import save_cloud
-from toolgen_common.interfaces import (
-    DOUGH_CLOUD_TOPIC,
-    DOUGH_POSE_TOPIC,
-    EXECUTE_ACTION,
-    GOAL_CLOUD_TOPIC,
-    JOINT_COMMAND_TOPIC,
-    JOINT_STATES_TOPIC,
-    PERCEPTION_STATUS_TOPIC,
-    PLAN_SERVICE,
-    TOOL_CLOUD_TOPIC,
-)
+from toolgen_common.interfaces import DOUGH_CLOUD_TOPIC, DOUGH_POSE_TOPIC, GOAL_CLOUD_TOPIC, TOOL_CLOUD_TOPIC
 from toolgen_common.panda import PandaModel
 from toolgen_common.poses import pose_matrix
 from toolgen_common.ros_conversions import code_name, stamp_to_seconds
 from toolgen_common.validation import check_range
 from toolgen_sim_bridge.bridge import BridgeConfig
-
-PLANNED_POSES_TOPIC = "planned_tool_poses"  # the plan as a PoseArray (dough frame), for the recording
-RESET_SERVICE, SCORE_SERVICE = "/sim_bridge/reset_scene", "/sim_bridge/get_score"
-CAMERA_TOPICS = ("/cam0/points", "/cam1/points", "/cam2/points")
-READ_TOPICS = {DOUGH_CLOUD_TOPIC, TOOL_CLOUD_TOPIC, DOUGH_POSE_TOPIC, PERCEPTION_STATUS_TOPIC, JOINT_STATES_TOPIC,
-               GOAL_CLOUD_TOPIC}  # fmt: skip
-
-
-class RunTaskError(RuntimeError):
-    """An episode could not be run to the end; the message says which stage and why."""
-
-    def __init__(self, message: str, exit_code: int = 1):
-        super().__init__(message)
-        self.exit_code = exit_code  # 1 a timeout or a lost node, 3 a service answered with an error code
 
 
 @dataclass(frozen=True)
@@ -107,207 +80,6 @@ def in_frame(points: np.ndarray, frame: np.ndarray) -> np.ndarray:
     return (points - frame[:3, 3]) @ frame[:3, :3]
 
 
-class Recorder:
-    """Serialized messages of the subscribed topics into a rosbag2 (MCAP) folder, stamped with receive time on
-    the simulated clock (as `ros2 bag record --use-sim-time`); safe to call from the executor's threads."""
-
-    def __init__(self, path: Path):
-        from toolgen_perception.bags import CloudBagWriter
-
-        self._bag = CloudBagWriter(path)
-        self._lock = threading.Lock()
-        self.counts: dict[str, int] = {}
-        self.closed = False
-
-    def write(self, topic: str, msgtype: str, raw: bytes, timestamp_ns: int) -> None:
-        with self._lock:
-            if not self.closed:
-                self._bag.write_serialized(topic, msgtype, raw, timestamp_ns)
-                self.counts[topic] = self.counts.get(topic, 0) + 1
-
-    def write_dough_frame(self, pose_msg, timestamp_ns: int) -> None:
-        """The perceived dough frame as /tf (base -> dough): the goal cloud and the plan are in it."""
-        p, q = pose_msg.pose.position, pose_msg.pose.orientation
-        stamp = pose_msg.header.stamp.sec * 10**9 + pose_msg.header.stamp.nanosec
-        with self._lock:
-            if not self.closed:
-                self._bag.write_transform(pose_msg.header.frame_id, "dough", stamp, (p.x, p.y, p.z),
-                                          (q.x, q.y, q.z, q.w), timestamp_ns)  # fmt: skip
-                self.counts["/tf"] = self.counts.get("/tf", 0) + 1
-
-    def close(self) -> None:
-        with self._lock:
-            if not self.closed:
-                self.closed = True
-                self._bag.close()
-
-
-class GraphSession:
-    """A client node on the sim graph: the services and the action it calls, the topics it reads, a recorder.
-
-    The node runs on the simulated clock (use_sim_time), so the recording's receive stamps match the messages'.
-    Setting `cancel_motion` during an episode cancels its motion (the executor brings the arm to rest; the
-    episode still takes the score).
-    """
-
-    def __init__(self, wait_for_graph_s: float = 120.0, launcher: subprocess.Popen | None = None):
-        import rclpy
-        from diagnostic_msgs.msg import DiagnosticStatus
-        from geometry_msgs.msg import PoseArray, PoseStamped
-        from rclpy.action import ActionClient
-        from rclpy.executors import MultiThreadedExecutor
-        from rclpy.parameter import Parameter
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-        from rosgraph_msgs.msg import Clock
-        from sensor_msgs.msg import JointState, PointCloud2
-        from toolgen_interfaces.action import ExecuteToolTrajectory
-        from toolgen_interfaces.srv import GetScore, PlanToolTrajectory, ResetScene
-
-        self.launcher = launcher
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node(
-            "run_task", context=self.context, parameter_overrides=[Parameter("use_sim_time", value=True)]
-        )
-        self.model = PandaModel()
-        self._lock = threading.Lock()
-        self.latest: dict[str, object] = {}  # topic -> newest message
-        self.goal_count = 0
-        self.joints: list[tuple[float, np.ndarray]] = []  # (stamp [s], q), the last few seconds
-        self.statuses: list = []
-        self.fused: list[tuple[object, object]] = []  # (dough msg, tool msg) of each fusion while `collecting`
-        self.collecting = False
-        self.cancel_motion = threading.Event()  # set during an episode: the motion is cancelled, the score taken
-        self.recorder: Recorder | None = None
-        self._record_cameras = False
-
-        latched = QoSProfile(
-            depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
-        )
-        reliable = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
-        topics = [
-            (DOUGH_CLOUD_TOPIC, PointCloud2, 2), (TOOL_CLOUD_TOPIC, PointCloud2, 2), (DOUGH_POSE_TOPIC, PoseStamped, 2),
-            (PERCEPTION_STATUS_TOPIC, DiagnosticStatus, 20), (JOINT_STATES_TOPIC, JointState, 200),
-            (JOINT_COMMAND_TOPIC, JointState, 200), (GOAL_CLOUD_TOPIC, PointCloud2, latched), ("/clock", Clock, 200),
-            (PLANNED_POSES_TOPIC, PoseArray, latched),
-        ] + [(t, PointCloud2, reliable) for t in CAMERA_TOPICS]  # fmt: skip
-        from rclpy.serialization import deserialize_message
-
-        for topic, msg_type, qos in topics:
-            msgtype = f"{msg_type.__module__.split('.')[0]}/msg/{msg_type.__name__}"
-            recorded_as = self.node.resolve_topic_name(topic)  # fully qualified, as `ros2 bag record` names it
-
-            def on_raw(raw, topic=topic, msg_type=msg_type, msgtype=msgtype, recorded_as=recorded_as):
-                if self.recorder is not None and (self._record_cameras or topic not in CAMERA_TOPICS):
-                    self.recorder.write(recorded_as, msgtype, bytes(raw), self.node.get_clock().now().nanoseconds)
-                if topic in READ_TOPICS:  # the others are only recorded
-                    self._on_message(topic, deserialize_message(bytes(raw), msg_type))
-
-            self.node.create_subscription(msg_type, topic, on_raw, qos, raw=True)
-        self._plan_pub = self.node.create_publisher(PoseArray, PLANNED_POSES_TOPIC, latched)
-        self.reset_client = self.node.create_client(ResetScene, RESET_SERVICE)
-        self.score_client = self.node.create_client(GetScore, SCORE_SERVICE)
-        self.plan_client = self.node.create_client(PlanToolTrajectory, PLAN_SERVICE)
-        self.action = ActionClient(self.node, ExecuteToolTrajectory, EXECUTE_ACTION)
-        self.executor = MultiThreadedExecutor(num_threads=2, context=self.context)
-        self.executor.add_node(self.node)
-        self._spin = threading.Thread(target=self.executor.spin, name="run_task_spin", daemon=True)
-        self._spin.start()
-        self.wait_for_graph(wait_for_graph_s)
-
-    # ---- inputs -----------------------------------------------------------------------------------
-    def _on_message(self, topic: str, msg) -> None:
-        with self._lock:
-            self.latest[topic] = msg
-            if topic == GOAL_CLOUD_TOPIC:
-                self.goal_count += 1
-            elif topic == JOINT_STATES_TOPIC and len(msg.position) == 7:
-                self.joints.append((stamp_to_seconds(msg.header.stamp), np.asarray(msg.position, dtype=np.float64)))
-                del self.joints[:-1000]
-            elif topic == DOUGH_POSE_TOPIC and self.recorder is not None:
-                self.recorder.write_dough_frame(msg, self.node.get_clock().now().nanoseconds)
-            elif topic == PERCEPTION_STATUS_TOPIC:
-                self.statuses.append(msg)
-                del self.statuses[:-200]
-            elif topic == TOOL_CLOUD_TOPIC and self.collecting:
-                dough = self.latest.get(DOUGH_CLOUD_TOPIC)
-                if dough is not None and dough.header.stamp == msg.header.stamp:
-                    self.fused.append((dough, msg))
-
-    def wait_for_graph(self, timeout_s: float) -> None:
-        """Every service and the action server the episode needs (names the missing ones)."""
-        needed = {
-            RESET_SERVICE: self.reset_client.service_is_ready,
-            SCORE_SERVICE: self.score_client.service_is_ready,
-            PLAN_SERVICE: self.plan_client.service_is_ready,
-            EXECUTE_ACTION: self.action.server_is_ready,
-        }
-        deadline = time.monotonic() + timeout_s
-        while True:
-            missing = [name for name, ready in needed.items() if not ready()]
-            if not missing:
-                return
-            self._check_launcher()
-            if time.monotonic() > deadline:
-                raise RunTaskError(f"the sim graph is not up after {timeout_s:.0f} s: no {', '.join(missing)} "
-                                   f"(ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')})")  # fmt: skip
-            time.sleep(0.1)
-
-    def _check_launcher(self) -> None:
-        if self.launcher is not None and self.launcher.poll() is not None:
-            raise RunTaskError(f"the sim graph stopped (launcher exit status {self.launcher.returncode})")
-
-    # ---- calls ------------------------------------------------------------------------------------
-    def call(self, client, request, timeout_s: float, what: str):
-        """A service call that fails (instead of hanging) when its server goes away or takes too long."""
-        future = client.call_async(request)
-        deadline = time.monotonic() + timeout_s
-        while not future.done():
-            self._check_launcher()
-            if not client.service_is_ready():
-                client.remove_pending_request(future)
-                raise RunTaskError(f"{what}: the server of {client.srv_name} went away during the call")
-            if time.monotonic() > deadline:
-                client.remove_pending_request(future)
-                raise RunTaskError(f"{what}: {client.srv_name} did not answer within {timeout_s:.0f} s")
-            time.sleep(0.02)
-        return future.result()
-
-    def wait_until(self, predicate, timeout_s: float, what: str) -> None:
-        deadline = time.monotonic() + timeout_s
-        while not predicate():
-            self._check_launcher()
-            if time.monotonic() > deadline:
-                raise RunTaskError(f"timed out after {timeout_s:.0f} s waiting for {what}")
-            time.sleep(0.05)
-
-    def joints_at(self, stamp_s: float) -> np.ndarray:
-        with self._lock:
-            if not self.joints:
-                raise RunTaskError("no joint_states from the arm")
-            times = np.array([t for t, _ in self.joints])
-            return self.joints[int(np.argmin(np.abs(times - stamp_s)))][1]
-
-    def now_s(self) -> float:
-        return self.node.get_clock().now().nanoseconds * 1e-9
-
-    def publish_plan(self, poses) -> None:
-        from geometry_msgs.msg import PoseArray
-
-        msg = PoseArray(poses=[p.pose for p in poses])
-        msg.header.frame_id = "dough"
-        msg.header.stamp = self.node.get_clock().now().to_msg()
-        self._plan_pub.publish(msg)
-
-    def close(self) -> None:
-        if self.recorder is not None:
-            self.recorder.close()
-        self.executor.shutdown()
-        self.action.destroy()
-        self.node.destroy_node()
-        self.context.try_shutdown()
-
-
 def _reset(session: GraphSession, config: RunTaskConfig):
     from toolgen_interfaces.srv import ResetScene
 
@@ -320,7 +92,7 @@ def _reset(session: GraphSession, config: RunTaskConfig):
     answer = session.call(session.reset_client, request, config.reset_timeout_s, "reset")
     if not answer.success:
         name = code_name(ResetScene.Response, answer.error_code)
-        raise RunTaskError(f"reset refused ({name}): {answer.message}", exit_code=3)
+        raise SessionError(f"reset refused ({name}): {answer.message}", exit_code=3)
     return answer
 
 
@@ -330,11 +102,9 @@ def _perceive(session: GraphSession, config: RunTaskConfig, reset_stamp_s: float
     from toolgen_common.ros_conversions import pose_to_matrix
 
     def fresh():
-        latest = session.latest
-        tool, pose = latest.get(TOOL_CLOUD_TOPIC), latest.get(DOUGH_POSE_TOPIC)
-        dough = latest.get(DOUGH_CLOUD_TOPIC)
+        dough, tool, pose = session.latest(DOUGH_CLOUD_TOPIC, TOOL_CLOUD_TOPIC, DOUGH_POSE_TOPIC)
         return (
-            session.goal_count > goals_before and dough is not None and tool is not None and pose is not None
+            session.goal_count() > goals_before and dough is not None and tool is not None and pose is not None
             and stamp_to_seconds(tool.header.stamp) >= reset_stamp_s and tool.width * tool.height > 0
             and dough.header.stamp == tool.header.stamp == pose.header.stamp
         )  # fmt: skip
@@ -342,22 +112,16 @@ def _perceive(session: GraphSession, config: RunTaskConfig, reset_stamp_s: float
     start = time.monotonic()
     session.wait_until(fresh, config.perception_timeout_s, "the perception node's dough and tool clouds after "
                        "the reset (see perception_status)")  # fmt: skip
-    with session._lock:
-        dough_msg, tool_msg = session.latest[DOUGH_CLOUD_TOPIC], session.latest[TOOL_CLOUD_TOPIC]
-        pose_msg, goal_msg = session.latest[DOUGH_POSE_TOPIC], session.latest[GOAL_CLOUD_TOPIC]
+    dough_msg, tool_msg, pose_msg, goal_msg = session.latest(
+        DOUGH_CLOUD_TOPIC, TOOL_CLOUD_TOPIC, DOUGH_POSE_TOPIC, GOAL_CLOUD_TOPIC
+    )
     stamp = stamp_to_seconds(tool_msg.header.stamp)
-
-    def fusion_status() -> dict | None:  # perception_status of this fusion (published just after its clouds)
-        with session._lock:
-            values = [dict((kv.key, kv.value) for kv in s.values) for s in session.statuses]
-        return next((v for v in reversed(values) if abs(float(v.get("set_stamp", "nan")) - stamp) < 1e-6), None)
-
-    deadline = time.monotonic() + 2.0
-    while (status := fusion_status()) is None and time.monotonic() < deadline:
+    deadline = time.monotonic() + 2.0  # perception_status of this fusion comes just after its clouds
+    while (status := session.fusion_status(stamp)) is None and time.monotonic() < deadline:
         time.sleep(0.05)
     status = status or {}
     dough_in_base = pose_to_matrix(pose_msg.pose, "dough_pose")
-    tool_in_base = session.model.fk(session.joints_at(stamp)) @ pose_matrix(
+    tool_in_base = PandaModel().fk(session.joints_at(stamp)) @ pose_matrix(
         config.tool_in_flange[:3], config.tool_in_flange[3:]
     )
     dough_base, tool_base = cloud_to_numpy(dough_msg).points, cloud_to_numpy(tool_msg).points
@@ -395,7 +159,7 @@ def _plan(session: GraphSession, config: RunTaskConfig, perceived: dict):
     wall = time.monotonic() - start
     if not answer.success:
         name = code_name(PlanToolTrajectory.Response, answer.error_code)
-        raise RunTaskError(f"the planner answered {name}: {answer.message}", exit_code=3)
+        raise SessionError(f"the planner answered {name}: {answer.message}", exit_code=3)
     return answer, wall
 
 
@@ -417,17 +181,17 @@ def _execute(session: GraphSession, config: RunTaskConfig, plan, pose_msg) -> di
     session.wait_until(sent.done, 60.0, "the executor to accept the goal")
     handle = sent.result()
     if not handle.accepted:
-        raise RunTaskError("the executor rejected the goal", exit_code=3)
+        raise SessionError("the executor rejected the goal", exit_code=3)
     result_future = handle.get_result_async()
     deadline = time.monotonic() + config.execution_timeout_s
     cancelled = False
     while not result_future.done():
-        session._check_launcher()
+        session.check_graph()
         if not session.action.server_is_ready():
-            raise RunTaskError("the executor went away during the motion")
+            raise SessionError("the executor went away during the motion")
         if time.monotonic() > deadline:
             handle.cancel_goal_async()
-            raise RunTaskError(f"the motion did not end within {config.execution_timeout_s:.0f} s (cancelled)")
+            raise SessionError(f"the motion did not end within {config.execution_timeout_s:.0f} s (cancelled)")
         if session.cancel_motion.is_set() and not cancelled:  # the executor brings the arm to rest, then answers
             handle.cancel_goal_async()
             cancelled = True
@@ -447,7 +211,7 @@ def _score(session: GraphSession) -> dict:
 
     answer = session.call(session.score_client, GetScore.Request(), 30.0, "score")
     if not answer.success:
-        raise RunTaskError(f"no score: {answer.message}", exit_code=3)
+        raise SessionError(f"no score: {answer.message}", exit_code=3)
     return {
         "normalized_chamfer_decrease": answer.normalized_chamfer_decrease,
         "chamfer_initial_m": answer.chamfer_initial,
@@ -468,8 +232,7 @@ def _write_gif(path: Path, session: GraphSession, perceived: dict, config: RunTa
     from toolgen_common.pointcloud2 import cloud_to_numpy
     from toolgen_sim_bridge.render import VIEW_ELEVATION_DEG, render_gif
 
-    with session._lock:
-        fused = list(session.fused)
+    fused = session.fused_sets()
     if not fused or not config.gif_frames:
         return None
     fused = [fused[int(i)] for i in np.unique(np.linspace(0, len(fused) - 1, config.gif_frames).round())]
@@ -490,23 +253,21 @@ def run_episode(session: GraphSession, config: RunTaskConfig, out: Path, log=pri
     recording = out / "recording"
     if recording.exists():
         raise FileExistsError(f"{recording} exists: give run-task a new --out folder")
-    session.recorder, session._record_cameras = Recorder(recording), config.record_cameras
+    session.start_recording(recording, cameras=config.record_cameras)
     wall_start = time.monotonic()
     summary: dict = {"task": config.task, "seed": config.seed, "random_initial_pose": config.random_initial_pose,
                      "config": asdict(config)}  # fmt: skip
     perceived = None
     try:
         perceived = _run_stages(session, config, out, summary, log)
-    except RunTaskError as exc:
+    except SessionError as exc:
         summary["error"] = str(exc)
         raise
     finally:
-        session.collecting = False
+        session.stop_collecting()
         session.cancel_motion.clear()
-        session.recorder.close()
         summary["wall_s"] = time.monotonic() - wall_start
-        summary["recording"] = {"path": str(recording), "messages": dict(sorted(session.recorder.counts.items()))}
-        session.recorder = None
+        summary["recording"] = {"path": str(recording), "messages": session.stop_recording()}
         gif = None
         if perceived is not None:
             title = f"{config.task} / {summary['tool']}  NCD {summary['score']['normalized_chamfer_decrease']:.2f}"
@@ -521,8 +282,7 @@ def _run_stages(session: GraphSession, config: RunTaskConfig, out: Path, summary
     """The episode's stages, filling `summary`; returns what perception gave (for the GIF)."""
     from toolgen_planner.client import response_summary
 
-    with session._lock:
-        goals_before = session.goal_count
+    goals_before = session.goal_count()
     log(f"[run-task] reset: {config.task}, goal seed {config.seed}, "
         f"tool {config.tool or config.tool_mesh or 'the training tool'}")  # fmt: skip
     reset = _reset(session, config)
@@ -541,44 +301,13 @@ def _run_stages(session: GraphSession, config: RunTaskConfig, out: Path, summary
     (out / "plan.json").write_text(json.dumps(response_summary(plan), indent=2) + "\n")
     session.publish_plan(plan.tool_poses)
     log(f"[run-task] planned in {plan_wall:.2f} s ({plan.message}); executing {len(plan.tool_poses)} poses")
-    with session._lock:
-        session.fused.clear()
-        session.collecting = True
+    session.start_collecting()
     summary["execution"] = e = _execute(session, config, plan, perceived["pose_msg"])
     log(f"[run-task] executor: {e['error_name']} {e['message']!r} after {e['wall_s']:.1f} s")
     time.sleep(0.3)  # the bridge's last simulator update after the final command
     summary["score"] = score = _score(session)
     summary["worst_limit_ratio"] = max(score["worst_velocity_ratio"], score["worst_acceleration_ratio"])
     return perceived
-
-
-def start_sim_graph(log_path: Path) -> tuple[subprocess.Popen, object]:
-    """`toolgen launch sim` in its own process on a private loopback domain (set in os.environ for this
-    process's client node too); returns the launcher and the domain lease (keep it until the graph stops). The
-    domain is always a freshly leased one, never an inherited ROS_DOMAIN_ID: on that domain other nodes may run
-    (a robot's executor, or a graph that has just stopped and whose endpoints DDS still remembers)."""
-    from toolgen_common.ros_env import localhost_ros_env
-
-    env, lease = localhost_ros_env({k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"})
-    os.environ.update(env)
-    log_path.parent.mkdir(parents=True, exist_ok=True)
-    with open(log_path, "wb") as log:
-        launcher = subprocess.Popen([sys.executable, "-m", "toolgen_app.cli", "launch", "sim"], env=env, stdout=log,
-                                    stderr=subprocess.STDOUT)  # fmt: skip
-    return launcher, lease
-
-
-def stop_sim_graph(launcher: subprocess.Popen, lease) -> int:
-    if launcher.poll() is None:
-        launcher.send_signal(signal.SIGINT)
-        try:
-            launcher.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            launcher.kill()
-            launcher.wait()
-    if lease is not None:
-        lease.release()
-    return launcher.returncode
 
 
 def run_task(config: RunTaskConfig, out: Path, attach: bool = False) -> dict:

@@ -40,14 +40,13 @@ def _camera_thread(publisher, message, rate_hz, clock, stop, phase_offset):
 def run_benchmark(phase_s: float = 10.0, seed: int = 0) -> dict:
     import os
 
-    import rclpy
     from diagnostic_msgs.msg import DiagnosticStatus
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import PointCloud2
 
     from toolgen_common.pointcloud2 import numpy_to_cloud
     from toolgen_common.ros_env import localhost_ros_env
+    from toolgen_common.ros_spin import BackgroundNode
     from toolgen_perception.synthetic import make_scene
 
     env, lease = localhost_ros_env()
@@ -59,18 +58,15 @@ def run_benchmark(phase_s: float = 10.0, seed: int = 0) -> dict:
         [sys.executable, "-m", "toolgen_perception.node", "--ros-args", "-p", f"rig:={folder / 'rig.yaml'}"],
         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    client = rclpy.create_node("bench_cameras", context=context)
+    spinner = BackgroundNode("bench_cameras")
+    client = spinner.node
     qos = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE)
     publishers = [client.create_publisher(PointCloud2, c.topic, qos) for c in scene.rig.cameras]
     statuses = []  # (receive time, status)
     client.create_subscription(
         DiagnosticStatus, "perception_status", lambda s: statuses.append((time.monotonic(), s)), 100
     )
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(client)
-    threading.Thread(target=executor.spin, daemon=True).start()
+    spinner.start()
     rng = np.random.default_rng(seed)
     report: dict = {"benchmark": "perception-node", "phase_s": phase_s}
     report["points_per_camera"] = [len(c) for c in scene.clouds]
@@ -120,9 +116,7 @@ def run_benchmark(phase_s: float = 10.0, seed: int = 0) -> dict:
     finally:
         node.terminate()
         node.wait(timeout=20)
-        executor.shutdown()
-        client.destroy_node()
-        context.try_shutdown()
+        spinner.close()
         if lease is not None:
             lease.release()
     return report

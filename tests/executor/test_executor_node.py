@@ -19,6 +19,7 @@ from node_process import NodeProcess
 from toolgen_common.panda import DDQ_MAX, DQ_MAX, Q_READY
 from toolgen_common.ros_conversions import matrix_to_pose, matrix_to_transform
 from toolgen_common.ros_env import lease_free_domain
+from toolgen_common.ros_spin import BackgroundNode
 from toolgen_executor.kinematics import PandaKinematics
 
 R = ExecuteToolTrajectory.Result
@@ -59,16 +60,12 @@ class Client:
     """An action client and a /joint_command recorder, spun in a background thread."""
 
     def __init__(self):
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("executor_test_client", context=self.context)
+        self.spinner = BackgroundNode("executor_test_client")
+        self.node = self.spinner.node
         self.action = ActionClient(self.node, ExecuteToolTrajectory, "/execute_tool_trajectory")
         self.commands = []
         self.node.create_subscription(JointState, "joint_command", self._record, 100)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
-        self.thread.start()
+        self.spinner.start()
         assert self.action.wait_for_server(timeout_sec=30)
 
     def _record(self, msg):
@@ -93,9 +90,7 @@ class Client:
         return self._wait(handle.get_result_async(), timeout).result
 
     def close(self):
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.context.try_shutdown()
+        self.spinner.close()
 
 
 def run_goal_in_domain(domain_id: int, goal, subscriptions=()):

@@ -1,19 +1,17 @@
 """The perception node in its own process, fed by three camera publishers in this process."""
 
-import threading
 import time
 
 import numpy as np
 import pytest
-import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import PointCloud2
 
 from node_process import NodeProcess
 from toolgen_common.pointcloud2 import cloud_to_numpy, numpy_to_cloud
+from toolgen_common.ros_spin import BackgroundNode
 from toolgen_perception.synthetic import make_scene
 
 QOS = QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE)
@@ -24,17 +22,14 @@ class Cameras:
 
     def __init__(self, scene):
         self.scene = scene
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("fake_cameras", context=self.context)
+        self.spinner = BackgroundNode("fake_cameras")
+        self.node = self.spinner.node
         self.pubs = [self.node.create_publisher(PointCloud2, c.topic, QOS) for c in scene.rig.cameras]
         self.dough, self.poses, self.status = [], [], []
         self.node.create_subscription(PointCloud2, "dough_cloud", self.dough.append, 2)
         self.node.create_subscription(PoseStamped, "dough_pose", self.poses.append, 2)
         self.node.create_subscription(DiagnosticStatus, "perception_status", self.status.append, 50)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        threading.Thread(target=self.executor.spin, daemon=True).start()
+        self.spinner.start()
 
     def publish(self, cameras=(0, 1, 2), frames=None, clouds=None):
         stamp = self.node.get_clock().now().to_msg()
@@ -61,9 +56,7 @@ class Cameras:
         raise AssertionError(f"timed out; statuses: {[s.message for s in self.status[-5:]]}")
 
     def close(self):
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.context.try_shutdown()
+        self.spinner.close()
 
 
 @pytest.fixture(scope="module")

@@ -1,18 +1,15 @@
 """The sim bridge node in its own process over loopback DDS: reset and score services, /clock, joint_states,
 the virtual cameras and the latched goal, following joint_command, a fault switched at run time."""
 
-import threading
 import time
 
 import numpy as np
 import pytest
-import rclpy
 import trimesh
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState, PointCloud2
@@ -21,6 +18,7 @@ from toolgen_interfaces.srv import GetScore, ResetScene
 from node_process import NodeProcess
 from toolgen_common.panda import Q_READY
 from toolgen_common.pointcloud2 import cloud_to_numpy
+from toolgen_common.ros_spin import BackgroundNode
 from toolgen_perception.rig import load_rig
 from toolgen_sim_bridge.bridge import BridgeConfig
 
@@ -30,9 +28,8 @@ RELIABLE = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
 
 class Client:
     def __init__(self):
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("bridge_test_client", context=self.context)
+        self.spinner = BackgroundNode("bridge_test_client")
+        self.node = self.spinner.node
         self.clock, self.joints, self.goal = [], [], []
         self.clouds = {k: [] for k in range(3)}
         self.node.create_subscription(Clock, "/clock", self.clock.append, 10)
@@ -44,9 +41,7 @@ class Client:
         self.reset = self.node.create_client(ResetScene, "/sim_bridge/reset_scene")
         self.score = self.node.create_client(GetScore, "/sim_bridge/get_score")
         self.params = self.node.create_client(SetParameters, "/sim_bridge/set_parameters")
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        threading.Thread(target=self.executor.spin, daemon=True).start()
+        self.spinner.start()
         assert self.reset.wait_for_service(timeout_sec=60) and self.score.wait_for_service(timeout_sec=10)
 
     def call(self, client, request, timeout=120.0):
@@ -64,9 +59,7 @@ class Client:
             time.sleep(0.05)
 
     def close(self):
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.context.try_shutdown()
+        self.spinner.close()
 
 
 def sim_seconds(stamp) -> float:

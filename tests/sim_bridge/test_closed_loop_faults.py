@@ -12,7 +12,8 @@ from rcl_interfaces.srv import SetParameters
 from toolgen_interfaces.srv import GetScore, ResetScene
 
 from node_process import NodeProcess
-from toolgen_app.run_task import GraphSession, RunTaskConfig, RunTaskError, run_episode
+from toolgen_app.run_task import RunTaskConfig, run_episode
+from toolgen_app.session import GraphSession, SessionError
 
 pytestmark = pytest.mark.slow
 
@@ -91,11 +92,9 @@ def test_joint_states_stalling_mid_motion_ends_with_no_robot_state_and_the_arm_a
     time.sleep(1.0)
     score = session.call(session.score_client, GetScore.Request(), 10, "score")
     assert score.success and score.limit_violations == 0  # the stop ramp stayed within the limits
-    with session._lock:
-        latest = session.joints[-1][1]
+    latest = session.newest_joints()
     time.sleep(1.0)
-    with session._lock:
-        assert abs(session.joints[-1][1] - latest).max() < 1e-6  # at rest
+    assert abs(session.newest_joints() - latest).max() < 1e-6  # at rest
 
 
 def test_a_cancel_mid_motion_brings_the_arm_to_rest_and_the_score_is_still_reported(graph, tmp_path):
@@ -120,11 +119,9 @@ def test_a_cancel_mid_motion_brings_the_arm_to_rest_and_the_score_is_still_repor
     score = summary["score"]
     assert score["limit_violations"] == 0  # the stop ramp stayed within the limits
     assert score["normalized_chamfer_decrease"] < 0.5  # reported, and well short of a full roll
-    with session._lock:
-        latest = session.joints[-1][1]
+    latest = session.newest_joints()
     time.sleep(1.0)
-    with session._lock:
-        assert abs(session.joints[-1][1] - latest).max() < 1e-6  # at rest
+    assert abs(session.newest_joints() - latest).max() < 1e-6  # at rest
 
 
 def test_a_killed_planner_fails_the_episode_at_once_and_a_restarted_one_serves_the_next(graph, tmp_path):
@@ -134,7 +131,7 @@ def test_a_killed_planner_fails_the_episode_at_once_and_a_restarted_one_serves_t
     nodes["planner"].proc.kill()
     nodes["planner"].proc.wait()
     start = time.monotonic()
-    with pytest.raises(RunTaskError, match="plan"):
+    with pytest.raises(SessionError, match="plan"):
         run_episode(session, RunTaskConfig(task="roll", plan_timeout_s=60), tmp_path / "killed")
     assert time.monotonic() - start < 60  # reset and perception included: nothing waited for the dead planner
     nodes["planner"] = planner(folder)

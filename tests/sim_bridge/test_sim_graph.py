@@ -4,17 +4,15 @@ perception node reads the rig file the bridge wrote into the run folder and fuse
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
-from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import PointCloud2
 from toolgen_interfaces.srv import ResetScene
 
 from toolgen_common.pointcloud2 import cloud_to_numpy
+from toolgen_common.ros_spin import BackgroundNode
 from toolgen_sim_bridge.bridge import BridgeConfig
 
 
@@ -31,19 +29,16 @@ def test_the_sim_graph_fuses_the_bridge_cameras_into_the_dough(tmp_path):
     with open(log, "wb") as out:
         proc = subprocess.Popen([sys.executable, "-m", "toolgen_app.cli", "launch", "sim"], stdout=out,
                                 stderr=subprocess.STDOUT)  # fmt: skip
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    executor = SingleThreadedExecutor(context=context)
+    spinner = BackgroundNode("sim_graph_test")
     try:
         for ready in ("sim bridge ready", "perception ready", "serving /plan_tool_trajectory", "serving /execute"):
             wait_for(log, ready, proc)
-        node = rclpy.create_node("sim_graph_test", context=context)
+        node = spinner.node
         statuses, dough = [], []
         node.create_subscription(DiagnosticStatus, "perception_status", statuses.append, 50)
         node.create_subscription(PointCloud2, "dough_cloud", dough.append, 2)
         reset = node.create_client(ResetScene, "/sim_bridge/reset_scene")
-        executor.add_node(node)
-        threading.Thread(target=executor.spin, daemon=True).start()
+        spinner.start()
         assert reset.wait_for_service(timeout_sec=30)
         future = reset.call_async(ResetScene.Request(task="roll", goal_seed=0))
         deadline = time.monotonic() + 60
@@ -65,7 +60,6 @@ def test_the_sim_graph_fuses_the_bridge_cameras_into_the_dough(tmp_path):
         assert np.linalg.norm(centroid[:2] - origin[:2]) < 0.02, centroid  # the roll dough: within 1 cm of it
         assert dough[-1].header.frame_id == "panda_link0"
     finally:
-        executor.shutdown()  # before the context: a spinning executor raises when its context goes
-        context.try_shutdown()
+        spinner.close()
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=60) == 0, log.read_text()[-3000:]
