@@ -38,3 +38,22 @@ def check_range(
         lo = "-inf" if low is None else f"{low:g}"
         hi = "inf" if high is None else f"{high:g}"
         raise ConfigError(f"{name} must be in {opening}{lo}, {hi}{closing}, got {value!r}")
+
+
+def check_bool(name: str, value) -> None:
+    if not isinstance(value, bool):
+        raise ConfigError(f"{name} must be true or false, got {value!r}")
+
+
+def check_instance(name: str, value, cls: type) -> None:
+    """A nested config part must be of its class (e.g. ExecutorConfig.smoothing a SmoothingConfig)."""
+    if not isinstance(value, cls):
+        raise ConfigError(f"{name} must be a {cls.__name__}, got {type(value).__name__}")
+
+
+def check_vector(name: str, value, length: int, low: float | None = None, high: float | None = None) -> None:
+    """value must be a sequence of `length` finite numbers, each within [low, high]."""
+    if isinstance(value, str | bytes) or not hasattr(value, "__len__") or len(value) != length:
+        raise ConfigError(f"{name} must be {length} numbers, got {value!r}")
+    for k, v in enumerate(value):
+        check_range(f"{name}[{k}]", v, low, high)

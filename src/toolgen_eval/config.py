@@ -61,17 +61,17 @@ def held_out_seeds(goals: int) -> list[int]:
 
 @dataclass(frozen=True)
 class EvalConfig:
+    """What the episodes of a results folder depend on (with the weights and the simulator: config.json)."""
+
     profile: str = "cpu"  # simulator profile (toolgen_sim_bridge.config)
-    goals_per_tool: int = 5
+    goals_per_tool: int = 5  # held-out goals per task and tool (seeds 9, 19, ...)
     steps_per_waypoint: int = 5  # bounded tracking steps per waypoint (the simulator protocol, K = 5)
     reset_samples: int = 3  # ToolGen's G_reset samples
-    # The TrajOpt oracle's iterations per episode (125 s each for Roll's 12800 particles, one thread; release: 200).
-    trajopt_iterations: int = 20
+    trajopt_iterations: int = 20  # the TrajOpt oracle's iterations per episode (the release: 200)
     novel_tools_per_task: int = 0  # > 0: only the first this many of each task's novel tools (the paper used 3)
-    # Import options of the user's tool meshes (`toolgen tools import`'s): units and friction.
-    mesh_scale: float | None = None
-    mesh_longest_side_m: float | None = None
-    mesh_friction: float = 0.0
+    mesh_scale: float | None = None  # user meshes (`--tool-mesh`): file units to metres (None: metres)
+    mesh_longest_side_m: float | None = None  # ... or scaled to this longest side [m]
+    mesh_friction: float = 0.0  # ... their friction (0: the library default)
     seed: int = 1  # planner seed of every episode
 
     def __post_init__(self):
@@ -81,4 +81,8 @@ class EvalConfig:
         check_range("reset_samples", self.reset_samples, 1, 64, integer=True)
         check_range("trajopt_iterations", self.trajopt_iterations, 0, 10000, integer=True)
         check_range("novel_tools_per_task", self.novel_tools_per_task, 0, 1000, integer=True)
-        check_range("seed", self.seed, 1, integer=True)
+        check_range("seed", self.seed, 1, 2**63 - 1, integer=True)
+        for name in ("mesh_scale", "mesh_longest_side_m"):
+            if getattr(self, name) is not None:
+                check_range(name, getattr(self, name), 0.0, 1000.0, low_inclusive=False)
+        check_range("mesh_friction", self.mesh_friction, 0.0, 100.0)

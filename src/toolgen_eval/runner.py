@@ -143,7 +143,7 @@ def planner_identity() -> dict:
     their digest, the thread count, and reset_samples, which EvalConfig sets)."""
     from toolgen_planner.config import PlannerConfig
 
-    settings = asdict(PlannerConfig(weights=""))
+    settings = asdict(PlannerConfig())
     return {k: v for k, v in settings.items() if k not in ("weights", "threads", "reset_samples")}
 
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from toolgen_common import HORIZON, WAYPOINT_PERIOD_S
 from toolgen_common.panda import DDDQ_MAX, DDQ_MAX, DQ_MAX
-from toolgen_common.validation import ConfigError, check_choice, check_range
+from toolgen_common.validation import ConfigError, check_bool, check_choice, check_instance, check_range
 
 # joint_state: JointState commands at the control rate (what a position-controlled arm and the sim bridge take);
 # joint_trajectory: one JointTrajectory for a JointTrajectoryController;
@@ -26,14 +26,17 @@ MAX_PLAN_SAMPLES = 100_000  # a plan longer than this many control samples is re
 
 @dataclass(frozen=True)
 class SmoothingConfig:
-    waypoint_period_s: float = WAYPOINT_PERIOD_S
-    control_rate_hz: float = 100.0
+    """Ruckig smoothing through the IK waypoints."""
+
+    waypoint_period_s: float = WAYPOINT_PERIOD_S  # seconds between waypoints (a goal may ask for another)
+    control_rate_hz: float = 100.0  # samples per second of the smoothed trajectory
     limit_scale: float = 0.5  # fraction of Franka's velocity / acceleration / jerk limits used
-    stop_at_waypoints: bool = False
+    stop_at_waypoints: bool = False  # come to rest at every waypoint (stop-and-go) instead of passing through
 
     def __post_init__(self):
         check_range("limit_scale", self.limit_scale, 0.0, 1.0, low_inclusive=False)
-        check_range("waypoint_period_s", self.waypoint_period_s, 0.0, low_inclusive=False)
+        check_range("waypoint_period_s", self.waypoint_period_s, 0.0, 3600.0, low_inclusive=False)
+        check_bool("stop_at_waypoints", self.stop_at_waypoints)
         check_range("control_rate_hz", self.control_rate_hz, 0.0, 10000.0, low_inclusive=False)
 
     def period_range(self, waypoints: int) -> tuple[float, float]:
@@ -50,18 +53,17 @@ class SmoothingConfig:
 
 @dataclass(frozen=True)
 class IKConfig:
-    position_tolerance_m: float = 1e-4
-    rotation_tolerance_rad: float = 1e-3
+    """Batched, seeded IK from the previous waypoint's solution (one branch)."""
+
+    position_tolerance_m: float = 1e-4  # a solution's flange position error must be below this
+    rotation_tolerance_rad: float = 1e-3  # ... and its rotation error below this
     num_seeds: int = 8  # the seed itself plus gaussian perturbations around it
-    seed_std_rad: float = 0.3
-    max_iterations: int = 60
-    random_seed: int = 0
-    # A waypoint whose solution moves a joint by more than this from the previous waypoint's is re-solved from
-    # that one (0.3 rad in a 0.5 s step is about half the joints' speed at limit_scale 0.5).
-    max_step_rad: float = 0.3
-    # Joints closer than this to a limit are moved away from it in the null space (limit_iterations steps).
-    limit_margin_rad: float = 0.15
-    limit_iterations: int = 30
+    seed_std_rad: float = 0.3  # std of those perturbations
+    max_iterations: int = 60  # pseudo-inverse iterations per batch
+    random_seed: int = 0  # the perturbations' seed
+    max_step_rad: float = 0.3  # a joint moving more than this between waypoints is re-solved from the previous one
+    limit_margin_rad: float = 0.15  # joints closer than this to a limit are moved away in the null space
+    limit_iterations: int = 30  # ... in this many steps
 
     def __post_init__(self):
         check_range("position_tolerance_m", self.position_tolerance_m, 0.0, 0.1, low_inclusive=False)
@@ -69,7 +71,7 @@ class IKConfig:
         check_range("num_seeds", self.num_seeds, 1, 1024, integer=True)
         check_range("seed_std_rad", self.seed_std_rad, 0.0, 3.2)
         check_range("max_iterations", self.max_iterations, 1, 10000, integer=True)
-        check_range("random_seed", self.random_seed, 0, integer=True)
+        check_range("random_seed", self.random_seed, 0, 2**63 - 1, integer=True)
         check_range("max_step_rad", self.max_step_rad, 0.0, 10.0, low_inclusive=False)
         check_range("limit_margin_rad", self.limit_margin_rad, 0.0, 1.0)
         check_range("limit_iterations", self.limit_iterations, 0, 1000, integer=True)
@@ -98,25 +100,21 @@ class WorkspaceBox:
 
 @dataclass(frozen=True)
 class ExecutorConfig:
+    """The executor node's configuration: its ROS parameters are these fields (the parts' fields flattened)."""
+
     smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
     ik: IKConfig = field(default_factory=IKConfig)
     workspace: WorkspaceBox = field(default_factory=WorkspaceBox)
     end_link: str = "panda_link8"  # the frame the grasp transform is expressed in
-    output_mode: str = "joint_state"
+    output_mode: str = "joint_state"  # one of OUTPUT_MODES
     num_waypoints: int = HORIZON + 1  # poses per goal (T_0..T_H); 0 accepts any number >= 1
     tracking_abort_m: float = 0.03  # the tool further than this from its commanded path aborts the goal
     tracking_window_s: float = 0.3  # how far back a measurement may match the commanded path (its latency)
     joint_state_timeout_s: float = 2.0  # joint_states older than this: the robot is gone
-    # use_sim_time only: a /clock that stands still this long in wall time (none yet, or a simulator that
-    # stopped) ends the goal; a slower clock is followed, however slow
-    clock_timeout_s: float = 10.0
+    clock_timeout_s: float = 10.0  # use_sim_time: a /clock standing still this long (wall) ends the goal
     path_tolerance_m: float = 0.005  # the smoothed tool motion may leave the planned path by this much
-    base_frame: str = "panda_link0"
-    # joint_state output: send each sample this long before its stamp, for a consumer that applies commands at
-    # their stamps (the sim bridge): every sample then arrives in time however the executor is scheduled (under
-    # load, samples sent at their time reached the bridge late or were dropped, and the same plan scooped
-    # 0.79 or -0.05). 0: at its time, for a driver that applies a command when it arrives.
-    send_ahead_s: float = 0.0
+    base_frame: str = "panda_link0"  # the robot base frame (dough_in_base's frame)
+    send_ahead_s: float = 0.0  # joint_state: send samples this early, for a consumer that applies them at their stamps
 
     def __post_init__(self):
         check_choice("end_link", self.end_link, END_LINKS)
@@ -130,5 +128,8 @@ class ExecutorConfig:
         check_range("send_ahead_s", self.send_ahead_s, 0.0, 2.0)
         if self.send_ahead_s > 0 and self.output_mode != "joint_state":
             raise ConfigError(f"send_ahead_s applies to output_mode joint_state, not {self.output_mode}")
-        if not self.base_frame:
-            raise ConfigError("base_frame must not be empty")
+        if not isinstance(self.base_frame, str) or not self.base_frame:
+            raise ConfigError(f"base_frame must be a frame name, got {self.base_frame!r}")
+        check_instance("smoothing", self.smoothing, SmoothingConfig)
+        check_instance("ik", self.ik, IKConfig)
+        check_instance("workspace", self.workspace, WorkspaceBox)

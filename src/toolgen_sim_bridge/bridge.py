@@ -27,44 +27,58 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from toolgen_common import HORIZON
+from toolgen_common import HORIZON, transforms
 from toolgen_common.panda import Q_MAX, Q_MIN, PandaModel
-from toolgen_common.poses import pose_matrix, pose_vectors
-from toolgen_common.validation import check_range
+from toolgen_common.poses import PoseError, pose_matrix, pose_vectors
+from toolgen_common.validation import ConfigError, check_bool, check_choice, check_instance, check_range, check_vector
 from toolgen_sim_bridge.arm import ArmConfig, SimulatedPanda
 from toolgen_sim_bridge.cameras import CameraRigConfig, render_views
+from toolgen_sim_bridge.config import PROFILES
 from toolgen_sim_bridge.env import SimulationDivergedError
 from toolgen_sim_bridge.plan_execution import dough_frame, settle, tracking_actions
 
 
 @dataclass(frozen=True)
 class BridgeConfig:
+    """The sim bridge's scene: simulator profile, arm, grasp, start pose and cameras."""
+
     profile: str = "cpu"  # simulator profile (toolgen_sim_bridge.config)
     mpm_period_s: float = 0.1  # robot time per simulator update
     max_steps_per_period: int = 5  # env steps a simulator update may take to catch up with the arm
     contact_margin_m: float = 0.02  # farther than this from the dough's box, the tool is moved at once
     world_in_base: tuple[float, float, float] = (0.45, 0.0, 0.0)  # the simulator's origin in panda_link0 [m]
-    # grasp: the tool frame in the flange (position + quaternion): 15 cm out, tool z up while the flange z points down
-    tool_in_flange: tuple[float, ...] = (0.0, 0.0, 0.15, 1.0, 0.0, 0.0, 0.0)
-    # The tool frame 12 cm beside the dough's centre (towards the robot), 20 cm up, turned 90 deg about z
-    # (IK of that pose): every camera sees the tool, and the dough is not hidden behind it.
+    tool_in_flange: tuple[float, ...] = (0.0, 0.0, 0.15, 1.0, 0.0, 0.0, 0.0)  # grasp: tool frame in the flange (xyz, q)
+    # start: the tool 12 cm beside the dough towards the robot, 20 cm up, turned 90 deg (every camera sees both)
     q_start: tuple[float, ...] = (0.5827, -0.6888, -0.6248, -2.8331, -0.4735, 2.1883, -1.2077)
     random_start_rad: float = 0.3  # random_initial_pose: each joint of q_start moved by up to this
-    # Where a (random) start may put the tool: inside the cameras' box above the table, clear of the dough.
+    # where a (random) start may put the tool: the cameras' box above the table, clear of the dough
     start_box_m: tuple[tuple[float, ...], tuple[float, ...]] = ((-0.4, -0.4, 0.05), (0.4, 0.4, 0.6))
     start_clearance_m: float = 0.05  # from the dough's bounding box
     held_origin_m: float = 0.01  # a library tool whose frame's origin is this far outside it is held elsewhere
     arm: ArmConfig = field(default_factory=ArmConfig)
-    cameras: CameraRigConfig = field(default_factory=CameraRigConfig)
+    cameras: CameraRigConfig = field(default_factory=CameraRigConfig)  # the three virtual depth cameras
 
     def __post_init__(self):
+        check_choice("profile", self.profile, PROFILES)
+        check_vector("world_in_base", self.world_in_base, 3, -10.0, 10.0)
+        check_vector("q_start", self.q_start, 7, -2 * np.pi, 2 * np.pi)
+        if len(self.start_box_m) != 2:
+            raise ConfigError(f"start_box_m must be (minimum, maximum), got {self.start_box_m!r}")
+        check_vector("start_box_m minimum", self.start_box_m[0], 3, -10.0, 10.0)
+        check_vector("start_box_m maximum", self.start_box_m[1], 3, -10.0, 10.0)
+        check_instance("arm", self.arm, ArmConfig)
+        check_instance("cameras", self.cameras, CameraRigConfig)
         check_range("mpm_period_s", self.mpm_period_s, 0.0, 10.0, low_inclusive=False)
         check_range("start_clearance_m", self.start_clearance_m, 0.0, 1.0)
         check_range("max_steps_per_period", self.max_steps_per_period, 1, 1000, integer=True)
         check_range("contact_margin_m", self.contact_margin_m, 0.0, 1.0)
         check_range("random_start_rad", self.random_start_rad, 0.0, 1.0)
         check_range("held_origin_m", self.held_origin_m, 0.0, 1.0)
-        pose_matrix(self.tool_in_flange[:3], self.tool_in_flange[3:])  # raises on a bad grasp
+        check_vector("tool_in_flange", self.tool_in_flange, 7)
+        try:
+            pose_matrix(self.tool_in_flange[:3], self.tool_in_flange[3:], name="tool_in_flange")  # a unit quaternion
+        except PoseError as exc:
+            raise ConfigError(str(exc)) from None
 
 
 @dataclass(frozen=True)
@@ -157,7 +171,7 @@ class SimBridgeCore:
 
         def acceptable(q):
             T = to_world @ self.model.fk(q) @ self.tool_frame_in_flange
-            points = self.tool.points @ T[:3, :3].T + T[:3, 3]
+            points = transforms.apply(T, self.tool.points)
             inside = np.all((points >= box_lo) & (points <= box_hi))
             return inside and not np.all((points >= dough_lo) & (points <= dough_hi), axis=1).any()
 
@@ -235,7 +249,7 @@ class SimBridgeCore:
         """Whether the tool at `pose` (7,) has a surface point inside `box` (lo, hi)."""
         lo, hi = box
         T = pose_matrix(pose[:3], pose[3:])
-        points = self.tool.points @ T[:3, :3].T + T[:3, 3]
+        points = transforms.apply(T, self.tool.points)
         return bool(np.all((points >= lo) & (points <= hi), axis=1).any())
 
     # ---- observations ---------------------------------------------------------------------------
@@ -275,6 +289,9 @@ class BridgeNodeConfig:
         check_range("max_real_time_factor", self.max_real_time_factor, 0.0, 1000.0, low_inclusive=False)
         check_range("cloud_noise_m", self.cloud_noise_m, 0.0, 0.1)
         check_range("slow_down_s", self.slow_down_s, 0.0, 60.0)
+        check_bool("stall_joint_states", self.stall_joint_states)
+        check_bool("diverge", self.diverge)
+        check_choice("drop_camera", self.drop_camera, ("", "cam0", "cam1", "cam2"))
 
 
 def rig_description(config: BridgeConfig, base_frame: str = "panda_link0") -> dict:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from toolgen_common.validation import check_range
+from toolgen_common.validation import ConfigError, check_range
 
 PROFILES = ("cpu", "paper")
 SVD_METHODS = ("warm_jacobi", "jacobi", "sifakis")
@@ -21,7 +21,7 @@ SVD_METHODS = ("warm_jacobi", "jacobi", "sifakis")
 DEFAULT_STEPS_PER_WAYPOINT = 5
 
 
-class SimConfigError(ValueError):
+class SimConfigError(ConfigError):
     """A simulator configuration is inconsistent or physically unstable."""
 
 
@@ -29,12 +29,20 @@ class SimConfigError(ValueError):
 class MaterialConfig:
     """Elastoplastic dough: fixed-corotated elasticity with von Mises plasticity in log-strain space."""
 
-    youngs_modulus_pa: float = 8.0e4
-    poisson_ratio: float = 0.15
-    yield_stress_pa: float = 800.0
+    youngs_modulus_pa: float = 8.0e4  # stiffness
+    poisson_ratio: float = 0.15  # compressibility, [0, 0.5)
+    yield_stress_pa: float = 800.0  # von Mises yield stress
     density_kg_m3: float = 1000.0
-    gravity_m_s2: float = 9.81
+    gravity_m_s2: float = 9.81  # downwards
     table_friction: float = 5.0  # Coulomb coefficient at the table (the release's sticky table)
+
+    def __post_init__(self):
+        check_range("youngs_modulus_pa", self.youngs_modulus_pa, 0.0, 1e10, low_inclusive=False)
+        check_range("poisson_ratio", self.poisson_ratio, 0.0, 0.5, high_inclusive=False)
+        check_range("yield_stress_pa", self.yield_stress_pa, 0.0, 1e9, low_inclusive=False)
+        check_range("density_kg_m3", self.density_kg_m3, 0.0, 1e5, low_inclusive=False)
+        check_range("gravity_m_s2", self.gravity_m_s2, 0.0, 100.0)
+        check_range("table_friction", self.table_friction, 0.0, 1000.0)
 
     @property
     def mu(self) -> float:
@@ -59,8 +67,8 @@ class SimConfig:
     grid_size: int  # cells per axis of the cubic MPM grid
     domain_size_m: float  # edge of the cubic domain, centred on (0, 0) in x, y; the table at z = 0
     n_particles: int  # dough particles per environment
-    substeps_per_step: int
-    substep_dt_s: float
+    substeps_per_step: int  # MPM substeps per env step
+    substep_dt_s: float  # one substep [s]
     material: MaterialConfig = field(default_factory=MaterialConfig)
     boundary_cells: int = 3  # grid band at every face where walls (and the table, at the bottom) act
     max_step_translation_m: float = 0.01  # per env step, for the tool origin
@@ -70,11 +78,7 @@ class SimConfig:
     contact_softness_per_m: float = 0.0  # 0 = hard contact; ~1300 spreads contact over ~2 mm (for gradients)
     sdf_resolution: int = 64  # SDF grid cells per axis for each tool
     max_particle_speed_m_s: float = 5.0  # faster means the state exploded
-    # The particles' 3x3 SVD: "warm_jacobi" (Jacobi sweeps from each particle's V of the substep before, until
-    # converged: most particles need one; differentiable solvers factorise as "jacobi"), "jacobi" (four cyclic sweeps
-    # of exact Jacobi rotations from the identity, 2.8x faster than sifakis) or "sifakis" (Taichi's ti.svd, the
-    # original path, kept for checks); all reconstruct F to ~1e-6 in float32.
-    svd: str = "warm_jacobi"
+    svd: str = "warm_jacobi"  # the particles' 3x3 SVD: warm-started Jacobi, cold "jacobi" or Taichi's "sifakis"
 
     def __post_init__(self):
         if self.contact_margin_m == 0.0:
@@ -174,17 +178,19 @@ def sim_config(profile: str = "cpu", **overrides) -> SimConfig:
 
 @dataclass(frozen=True)
 class TrajOptConfig:
-    iterations: int = 200
+    """The TrajOpt oracle: Adam on the actions through the differentiable simulator."""
+
+    iterations: int = 200  # optimisation steps
     learning_rate: float = 0.02  # Adam, on actions in units of the per-step limits (the release's value)
     loss_points: int = 500  # dough and goal points in the Chamfer term (the release: 500)
-    contact_weight: float = 1e-3
-    softness_per_m: float = 1300.0
-    seed: int = 0
+    contact_weight: float = 1e-3  # weight of the tool-to-dough distance term (brings the tool into contact)
+    softness_per_m: float = 1300.0  # contact softness while optimising (gradients through contact)
+    seed: int = 0  # the loss points' seed
 
     def __post_init__(self):
         check_range("iterations", self.iterations, 0, 100000, integer=True)
         check_range("learning_rate", self.learning_rate, 0.0, 10.0, low_inclusive=False)
         check_range("loss_points", self.loss_points, 1, 1000000, integer=True)
-        check_range("contact_weight", self.contact_weight, 0.0)
-        check_range("softness_per_m", self.softness_per_m, 0.0)
-        check_range("seed", self.seed, 0, integer=True)
+        check_range("contact_weight", self.contact_weight, 0.0, 1000.0)
+        check_range("softness_per_m", self.softness_per_m, 0.0, 1e6)
+        check_range("seed", self.seed, 0, 2**63 - 1, integer=True)

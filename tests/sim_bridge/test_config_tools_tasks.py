@@ -9,6 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from toolgen_common import HORIZON, TASKS
 from toolgen_common.geometry import normalized_chamfer_decrease
+from toolgen_common.validation import ConfigError
 from toolgen_sim_bridge.config import MaterialConfig, SimConfigError, sim_config
 from toolgen_sim_bridge.env import ActionLimitError, check_actions, clip_actions
 from toolgen_sim_bridge.library import LIBRARY, load_library_tool, novel_tools, training_tool, write_library
@@ -29,14 +30,21 @@ def test_profiles_validate_and_report_their_stability_numbers():
     [
         ({"substep_dt_s": 2e-3}, "CFL"),
         ({"substeps_per_step": 4, "substep_dt_s": 3.4e-4}, "quasi-static"),
-        ({"material": MaterialConfig(poisson_ratio=0.5)}, "poisson_ratio"),
-        ({"material": MaterialConfig(youngs_modulus_pa=-1.0)}, "youngs_modulus_pa"),
         ({"grid_size": 8}, "grid_size"),
+        ({"material": MaterialConfig(youngs_modulus_pa=3e6)}, "CFL"),  # valid alone, unstable on this grid
     ],
 )
 def test_inconsistent_configurations_are_rejected(overrides, message):
     with pytest.raises(SimConfigError, match=message):
         sim_config("cpu", **overrides)
+
+
+@pytest.mark.parametrize(
+    "field, value", [("poisson_ratio", 0.5), ("youngs_modulus_pa", -1.0), ("density_kg_m3", float("nan"))]
+)
+def test_an_invalid_material_is_rejected_naming_the_field(field, value):
+    with pytest.raises(ConfigError, match=field):
+        MaterialConfig(**{field: value})
 
 
 def test_unknown_profile():
