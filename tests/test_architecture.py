@@ -11,6 +11,8 @@ inside functions): common <- roles <- application.
 """
 
 import ast
+import re
+import sys
 from pathlib import Path
 
 import pytest
@@ -129,3 +131,79 @@ def test_the_checker_catches_each_kind_of_arrow(tmp_path, monkeypatch, source, m
     path.write_text(source)
     monkeypatch.setitem(MODULES, module, path)
     assert any(v.startswith(module) and expected in v for v in violations()), violations()
+
+
+# ---- each package's docstring says what it holds and what it may import -------------------------------------
+def package_doc(package: str) -> str:
+    return ast.get_docstring(ast.parse((SRC / package / "__init__.py").read_text())) or ""
+
+
+def stated_modules(doc: str) -> list[str]:
+    """The `name` of every bullet under "Modules:" (dotted for subpackages: `sim.mpm`)."""
+    block = doc.split("Modules:", 1)[1].split("\n\n", 1)[0] if "Modules:" in doc else ""
+    return [m.group(1) for m in re.finditer(r"^- `([\w.]+)`", block, flags=re.MULTILINE)]
+
+
+def stated_rules(doc: str) -> tuple[set[str], set[str] | None]:
+    """(toolgen packages the "Imports:" clause names, modules its "ROS:" clause allows; None = any module)."""
+    imports = re.search(r"^Imports: (.*?)(?=ROS:|\Z)", doc, flags=re.MULTILINE | re.DOTALL)
+    ros = re.search(r"(?:^|\.\s)ROS: (.*?)(?:\n\n|\Z)", doc, flags=re.MULTILINE | re.DOTALL)
+    assert imports and ros, "the docstring needs an 'Imports:' and a 'ROS:' clause"
+    packages = set(re.findall(r"toolgen_\w+", imports.group(1)))
+    if "every toolgen package" in imports.group(1):
+        packages |= ALLOWED[APP] | {COMMON}
+    ros_text = ros.group(1)
+    if ros_text.startswith("any module"):
+        return packages, None
+    return packages, set(re.findall(r"`([\w.]+)`", ros_text)) | ({"*nodes*"} if "the nodes" in ros_text else set())
+
+
+def package_modules(package: str) -> set[str]:
+    return {name[len(package) + 1 :] for name in MODULES if name.startswith(package + ".")}
+
+
+def docstring_problems(package: str) -> list[str]:
+    doc, found = package_doc(package), []
+    if not doc:
+        return [f"{package} has no docstring"]
+    named, actual = stated_modules(doc), package_modules(package)
+    leaves = {m for m in actual if not any(other.startswith(m + ".") for other in actual)}  # not subpackages
+    found += [f"{package}'s docstring names `{m}`, which does not exist" for m in named if m not in actual]
+    found += [f"{package}'s docstring does not name its module `{m}`" for m in sorted(leaves - set(named))]
+    packages, ros_allowed = stated_rules(doc)
+    if not packages <= ALLOWED[package] | {COMMON}:
+        found.append(f"{package}'s docstring allows {sorted(packages - ALLOWED[package] - {COMMON})}, the rules do not")
+    for module in sorted(actual):
+        name = f"{package}.{module}"
+        uses_ros = False
+        for imported in imports_of(name, MODULES[name]):
+            top = imported.split(".")[0]
+            if top.startswith("toolgen_") and top not in (package, "toolgen_interfaces") and top not in packages:
+                found.append(f"{name} imports {top}, which {package}'s docstring does not allow")
+            uses_ros |= top in ROS_PACKAGES or imported in ROS_ADAPTERS
+        allowed = ros_allowed is None or module in ros_allowed or ("*nodes*" in ros_allowed and is_node_module(name))
+        if uses_ros and not allowed:
+            found.append(f"{name} imports ROS, which {package}'s docstring does not allow")
+        if ros_allowed is not None and module in ros_allowed and is_pure_core(name):
+            found.append(f"{package}'s docstring lets `{module}` import ROS, which the architecture rules do not")
+    return found
+
+
+@pytest.mark.parametrize("package", sorted(ALLOWED))
+def test_each_package_docstring_names_its_modules_and_states_rules_that_hold(package):
+    assert docstring_problems(package) == []
+
+
+def test_the_docstring_check_catches_a_module_that_does_not_exist_and_one_left_out(monkeypatch):
+    doc = package_doc("toolgen_executor")
+    monkeypatch.setattr(
+        sys.modules[__name__],
+        "package_doc",
+        lambda package: doc.replace("- `node`", "- `no_such_module`: gone.\n- `node`"),
+    )
+    assert any("`no_such_module`, which does not exist" in p for p in docstring_problems("toolgen_executor"))
+    monkeypatch.setattr(sys.modules[__name__], "package_doc", lambda package: doc.replace("- `safety`", "- safety"))
+    assert any("does not name its module `safety`" in p for p in docstring_problems("toolgen_executor"))
+    ros_doc = doc.replace("ROS: only `node` and `cli`.", "ROS: only `cli`.")
+    monkeypatch.setattr(sys.modules[__name__], "package_doc", lambda package: ros_doc)
+    assert any("toolgen_executor.node imports ROS" in p for p in docstring_problems("toolgen_executor"))

@@ -29,13 +29,13 @@ from pathlib import Path
 import numpy as np
 
 from toolgen_app.session import GraphSession, SessionError, start_sim_graph, stop_sim_graph
-from toolgen_common import TASKS
+from toolgen_common import TASKS, transforms
 from toolgen_common.cloud_io import save_cloud
 from toolgen_common.interfaces import DOUGH_CLOUD_TOPIC, DOUGH_POSE_TOPIC, GOAL_CLOUD_TOPIC, TOOL_CLOUD_TOPIC
 from toolgen_common.panda import PandaModel
 from toolgen_common.poses import pose_matrix
 from toolgen_common.ros_conversions import code_name, stamp_to_seconds
-from toolgen_common.validation import check_range
+from toolgen_common.validation import check_bool, check_range, check_vector
 from toolgen_sim_bridge.bridge import BridgeConfig
 
 
@@ -72,12 +72,14 @@ class RunTaskConfig:
         for name in ("reset_timeout_s", "perception_timeout_s", "plan_timeout_s", "execution_timeout_s"):
             check_range(name, getattr(self, name), 0.0, 86400.0, low_inclusive=False)
         check_range("gif_frames", self.gif_frames, 0, 1000, integer=True)
-        pose_matrix(self.tool_in_flange[:3], self.tool_in_flange[3:])  # raises on a bad grasp
-
-
-def in_frame(points: np.ndarray, frame: np.ndarray) -> np.ndarray:
-    """(N, 3) points given in the parent frame of `frame` (4, 4), expressed in `frame`."""
-    return (points - frame[:3, 3]) @ frame[:3, :3]
+        check_range("seed", self.seed, 0, 2**31 - 1, integer=True)
+        check_range("tool_mesh_scale", self.tool_mesh_scale, 0.0, 1000.0)
+        check_range("tool_mesh_longest_side_m", self.tool_mesh_longest_side_m, 0.0, 10.0)
+        check_range("tool_friction", self.tool_friction, 0.0, 100.0)
+        check_bool("random_initial_pose", self.random_initial_pose)
+        check_bool("record_cameras", self.record_cameras)
+        check_vector("tool_in_flange", self.tool_in_flange, 7)
+        pose_matrix(self.tool_in_flange[:3], self.tool_in_flange[3:], name="tool_in_flange")  # raises on a bad grasp
 
 
 def _reset(session: GraphSession, config: RunTaskConfig):
@@ -126,8 +128,8 @@ def _perceive(session: GraphSession, config: RunTaskConfig, reset_stamp_s: float
     )
     dough_base, tool_base = cloud_to_numpy(dough_msg).points, cloud_to_numpy(tool_msg).points
     return {
-        "observation": in_frame(dough_base, dough_in_base),
-        "tool": in_frame(tool_base, tool_in_base),
+        "observation": transforms.to_frame(dough_base, dough_in_base),
+        "tool": transforms.to_frame(tool_base, tool_in_base),
         "goal": cloud_to_numpy(goal_msg).points,
         "goal_frame": goal_msg.header.frame_id,
         "dough_in_base": dough_in_base,
@@ -240,9 +242,9 @@ def _write_gif(path: Path, session: GraphSession, perceived: dict, config: RunTa
     rng = np.random.default_rng(0)
     frames, tools = [], []
     for dough_msg, tool_msg in fused:
-        dough = in_frame(cloud_to_numpy(dough_msg).points, D)
+        dough = transforms.to_frame(cloud_to_numpy(dough_msg).points, D)
         frames.append(dough[rng.choice(len(dough), 3000, replace=len(dough) < 3000)])
-        tools.append(in_frame(cloud_to_numpy(tool_msg).points, D))
+        tools.append(transforms.to_frame(cloud_to_numpy(tool_msg).points, D))
     return render_gif(path, np.stack(frames), tools, perceived["goal"], title, fps=4,
                       elevation=VIEW_ELEVATION_DEG[config.task])  # fmt: skip
 

@@ -13,8 +13,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pytorch_kinematics as pk
-import torch
 
 Q_MIN = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
 Q_MAX = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
@@ -64,13 +62,19 @@ def panda_urdf() -> str:
 class PandaModel:
     """The chain from `panda_link0` to `end_link` (`panda_link8`, the flange, or `panda_hand_tcp`) and its FK."""
 
-    def __init__(self, end_link: str = "panda_link8", dtype=torch.float64):
+    def __init__(self, end_link: str = "panda_link8", dtype=None):
+        """dtype: a torch dtype (default float64). torch and pytorch-kinematics load here, not on import."""
+        import pytorch_kinematics as pk
+        import torch
+
         self.end_link = end_link
-        self.dtype = dtype
-        self.chain = pk.build_serial_chain_from_urdf(panda_urdf(), end_link).to(dtype=dtype)
+        self.dtype = torch.float64 if dtype is None else dtype
+        self.chain = pk.build_serial_chain_from_urdf(panda_urdf(), end_link).to(dtype=self.dtype)
 
     def fk(self, q) -> np.ndarray:
         """(..., 7) joint positions -> (..., 4, 4) pose of the end link in panda_link0."""
+        import torch
+
         q = torch.as_tensor(np.asarray(q), dtype=self.dtype)
         shape = q.shape[:-1]
         T = self.chain.forward_kinematics(q.reshape(-1, 7)).get_matrix()

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from toolgen_common import HORIZON
+from toolgen_common import HORIZON, transforms
 from toolgen_common.poses import pose_matrix
 from toolgen_eval.config import method_lambdas
 
@@ -85,7 +85,7 @@ def run_episode(spec: EpisodeSpec, planner, config, threads: int | None = None, 
         to_dough = np.linalg.inv(frame)
         park = instance.initial_tool_pose
         parked = to_dough @ pose_matrix(park[:3], park[3:])  # tool frame -> dough frame, as parked
-        observed_tool = tool.points @ parked[:3, :3].T + parked[:3, 3]
+        observed_tool = transforms.apply(parked, tool.points)
         lambdas = method_lambdas(spec.method)
         if spec.method == "toolgen" or lambdas:  # the sweep's variants share the seed: the same generated clouds
             weights = dict(zip(("lambda_collision", "lambda_regularisation"), lambdas or (0.0, 0.0), strict=True))

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from toolgen_common import transforms
 from toolgen_common.geometry import axis_angle_to_matrix
 from toolgen_common.points import check_points
 from toolgen_model.baselines import APPROACH_STEPS, BaselineNet
@@ -98,9 +99,7 @@ class BaselinePlanners:
                 deltas = motion_transforms(motions, reset_cloud[0], centre64, radius64)
             else:  # tfn-traj: ToolGen's G_path on the real tool at the reset
                 net = self.toolgen.net
-                real = (
-                    resample(tool_parked, net.config.generated_points, rng) @ reset_pose[:3, :3].T + reset_pose[:3, 3]
-                )
+                real = transforms.apply(reset_pose, resample(tool_parked, net.config.generated_points, rng))
                 real = to_model(torch.from_numpy(real).float()[None], centre, radius)
                 deltas = model_motions_to_world(flows_to_motions(real, net.path_flows(dough, real, goal_t))[0],
                                                 centre64, radius64)  # fmt: skip

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import open3d as o3d
 
+from toolgen_common import transforms
 from toolgen_common.points import check_points
 from toolgen_perception.config import FusionConfig
 from toolgen_perception.rig import Rig
@@ -53,10 +54,6 @@ class PerceptionResult:
 
 def _pcd(points: np.ndarray) -> o3d.geometry.PointCloud:
     return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
-
-
-def _transform(points: np.ndarray, T: np.ndarray) -> np.ndarray:
-    return points @ T[:3, :3].T + T[:3, 3]
 
 
 def crop(points: np.ndarray, lo: np.ndarray, hi: np.ndarray, exclude=()) -> np.ndarray:
@@ -92,7 +89,9 @@ def refine_alignment(clouds: list[np.ndarray], config: FusionConfig) -> tuple[li
     for k in range(1, len(clouds)):
         T = np.eye(4)
         for voxel in config.icp_voxels_m:
-            aligned = [_transform(grids[voxel][i], corrections[i]) for i in range(k) if corrections[i] is not None]
+            aligned = [
+                transforms.apply(corrections[i], grids[voxel][i]) for i in range(k) if corrections[i] is not None
+            ]
             target = _registration_cloud(np.concatenate(aligned), config, voxel)
             source = _registration_cloud(grids[voxel][k], config, voxel)
             distance = voxel * config.icp_max_distance_factor
@@ -241,7 +240,7 @@ class PerceptionPipeline:
             cloud = check_points(cloud, camera.name)
             if len(cloud) > cfg.max_camera_points:
                 cloud = cloud[:: -(-len(cloud) // cfg.max_camera_points)]
-            points = crop(_transform(cloud, camera.extrinsics), rig.workspace_min, rig.workspace_max)
+            points = crop(transforms.apply(camera.extrinsics, cloud), rig.workspace_min, rig.workspace_max)
             if len(points) == 0:
                 excluded[camera.name] = "no points inside the workspace box; check its extrinsics and frame"
                 continue
@@ -268,7 +267,7 @@ class PerceptionPipeline:
                 )
         kept = [k for k, T in enumerate(corrections) if T is not None]
         used = [names[k] for k in kept]
-        fused = np.concatenate([_transform(in_base[k], corrections[k]) for k in kept])
+        fused = np.concatenate([transforms.apply(corrections[k], in_base[k]) for k in kept])
         fused = voxelise(fused, cfg.voxel_m)
         # Exclusion boxes apply to the aligned cloud (before ICP, cameras may be off by a centimetre).
         fused = crop(fused, rig.workspace_min, rig.workspace_max, exclude=(*rig.exclude_boxes, *exclude_boxes))
@@ -293,9 +292,9 @@ class PerceptionPipeline:
         start = time.perf_counter()
         # Fill in a table-aligned frame so that cross-sections run along the table normal.
         frame = _table_frame(plane, surface.mean(axis=0))
-        local = _transform(surface, np.linalg.inv(frame))
+        local = transforms.apply(np.linalg.inv(frame), surface)
         solid = fill_cross_sections(local, cfg.voxel_m, cfg.fill_axis, floor=0.0 if cfg.fill_axis == "z" else None)
-        dough = _transform(solid, frame)
+        dough = transforms.apply(frame, solid)
         timings["fill_s"] = time.perf_counter() - start
 
         centroid = dough.mean(axis=0)

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from toolgen_common import transforms
 from toolgen_common.cloud_io import load_cloud, save_cloud
 from toolgen_perception.config import FusionConfig
 from toolgen_perception.fusion import PerceptionPipeline, PerceptionResult
@@ -81,7 +82,7 @@ def run_benchmark(repeats: int = 5, seed: int = 0) -> dict:
     for k in range(1, len(scene.clouds)):
         estimate, truth = runs[-1][1].corrections[k] @ scene.rig.cameras[k].extrinsics, scene.true_extrinsics[k]
         points = scene.clouds[k].astype(np.float64)
-        moved = [points @ T[:3, :3].T + T[:3, 3] for T in (estimate, truth)]
+        moved = [transforms.apply(T, points) for T in (estimate, truth)]
         errors.append(float(np.linalg.norm(moved[0] - moved[1], axis=1).mean() * 1000))
     stages = runs[-1][1].timings
     return {

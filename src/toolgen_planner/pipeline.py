@@ -24,6 +24,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
+from toolgen_common import transforms
 from toolgen_common.geometry import principal_frame_variants
 from toolgen_common.points import check_points
 from toolgen_model.checkpoint import load_model
@@ -107,10 +108,9 @@ class ToolGenPlanner:
         equally well, the one closest to its rotation is taken (PoseOptConfig.reset_tie_m).
         `task` is not an input of the networks (one model serves every task; the dough and goal show which):
         it is reported with the plan."""
-        config, net, model = self.config, self.net, self.net.config
-        seed = seed or config.seed
+        seed = seed or self.config.seed
         pose_config = replace(
-            config.pose_opt, seed=seed,
+            self.config.pose_opt, seed=seed,
             **({"num_reset_inits": num_reset_inits} if num_reset_inits > 0 else {}),
             **({"lambda_collision": lambda_collision} if lambda_collision > 0 else {}),
             **({"lambda_regularisation": lambda_regularisation} if lambda_regularisation > 0 else {}),
@@ -124,91 +124,152 @@ class ToolGenPlanner:
         if hint is not None and len(tools) > 1:
             raise ValueError("tool_pose_hint applies to a single tool, not to candidates")
         rng, g = np.random.default_rng(seed), torch.Generator().manual_seed(seed)
-        timings: dict[str, float] = {}
-        clock = time.perf_counter()
+        lap = _Laps()
 
-        def lap(key: str) -> None:
-            nonlocal clock
-            now = time.perf_counter()
-            timings[key], clock = timings.get(key, 0.0) + now - clock, now
-
-        with torch.no_grad():
-            dough = torch.from_numpy(resample(observation, model.dough_points, rng))[None]
-            goal_t = torch.from_numpy(resample(goal, model.goal_points, rng))[None]
-            centre, radius = scene_frame(dough, goal_t)
-            dough, goal_t = to_model(dough, centre, radius), to_model(goal_t, centre, radius)
-            scene = net.encode_scene(dough, goal_t)
-            clouds = torch.stack([torch.from_numpy(resample(t, model.tool_points, rng)) for t in tools])
-            features = net.encode_tool(canonical_tool(clouds, radius.expand(len(tools))))
-            scores = torch.sigmoid(net.score_logits(scene.expand(len(tools), -1), features))
-            chosen = int(scores.argmax())
-            lap("score_s")
-
-            # One frame for the chosen tool's clouds, from all its points, and that frame turned over where the
-            # sign of its second axis is a guess: K samples in each, ranked by how well the real tool fits them.
-            full = torch.from_numpy(tools[chosen].astype(np.float32))
-            frames = principal_frame_variants(full - full.mean(0), config.frame_skew_min)
-            V, K = len(frames), config.reset_samples
-            seen = clouds[chosen : chosen + 1].expand(V, -1, -1)
-            own = net.encode_tool(canonical_tool(seen, radius.expand(V), frames))
-            condition = net.reset_condition(scene.expand(V, -1), own).repeat_interleave(K, 0)
-            points = torch.from_numpy(resample(tools[chosen], model.generated_points, rng))[None].expand(V, -1, -1)
-            source = canonical_tool(points, radius.expand(V), frames).repeat_interleave(K, 0)
-            likeliest = model.rotation_modes > 0 and config.rotation_pick == "likeliest"
-            rotation = net.sample_rotation(condition, likeliest=True) if likeliest else None  # None: drawn
-            x0 = net.reset_source(source, condition, g, rotation=rotation)
-            # Ranking needs only part of each sample: its first rank_generated_points (a random subset) are
-            # generated first; the kept sample's other points follow (points flow independently).
-            ranked = len(x0) > 1
-            split = config.rank_generated_points if ranked else x0.shape[1]
-            heads = net.flow_reset(x0[:, :split], condition, config.sampling_steps)
-            lap("reset_generate_s")
-
-        tool = tools[chosen]
-        if not ranked:
-            fits, best = [], 0
-        else:
-            coarse = replace(pose_config, num_reset_inits=config.rank_inits, fast_min_inits=config.rank_inits,
-                             fast_points=config.rank_points, fast_icp_iters=config.rank_icp_iters, fast_refine_iters=0,
-                             fast_final_iters=0)  # fmt: skip
-            heads_m = (heads * radius + centre).numpy()
-            fits = [align_reset(tool, observation, head, coarse).fit_cost for head in heads_m]
-            best = int(np.argmin(fits[:K]))
-            if V == 2 and min(fits[K:]) < fits[best] - config.frame_fit_margin_m:  # clearly the better frame
-                best = K + int(np.argmin(fits[K:]))
-        lap("reset_align_s")
-        sample = heads[best : best + 1]
-        if split < x0.shape[1]:  # flow_reset runs without autograd
-            rest = net.flow_reset(x0[best : best + 1, split:], condition[best : best + 1], config.sampling_steps)
-            sample = torch.cat([sample, rest], 1)
+        scene = self._score_tools(observation, goal, tools, rng)
+        lap("score_s")
+        tool = tools[scene.chosen]
+        reset = self._draw_reset_samples(scene, tool, rng, g)
         lap("reset_generate_s")
-        reset = align_reset(tool, observation, (sample[0] * radius + centre).numpy(), pose_config, rotation_hint=hint)
+        fits, best = self._rank_reset_samples(reset, tool, observation, pose_config)
         lap("reset_align_s")
-
-        with torch.no_grad():
-            if config.path_start == "aligned":
-                placed = resample(tool, model.generated_points, rng) @ reset.pose[:3, :3].T + reset.pose[:3, 3]
-                start = to_model(torch.from_numpy(placed.astype(np.float32))[None], centre, radius)
-            else:
-                start = sample
-            moved = apply_motions(flows_to_motions(start, net.path_flows(dough, start, goal_t)), start)[0]
-            generated = (torch.cat([start, moved]) * radius + centre).numpy()
-            lap("path_generate_s")
-
-        result = align_tool(tool, observation, generated, pose_config, reset_pose=reset.pose)
+        sample = self._complete_sample(reset, best)
+        lap("reset_generate_s")
+        aligned = align_reset(tool, observation, self._to_metres(sample[0], scene), pose_config, rotation_hint=hint)
+        lap("reset_align_s")
+        generated = self._generate_path(scene, tool, sample, aligned.pose, rng)
+        lap("path_generate_s")
+        result = align_tool(tool, observation, generated, pose_config, reset_pose=aligned.pose)
         lap("path_align_s")
-        timings["total_s"] = sum(timings[k] for k in STAGES)
+        lap.times["total_s"] = sum(lap.times[k] for k in STAGES)
         return Plan(
-            chosen_tool=chosen,
-            scores=[round(float(s), 4) for s in scores],
+            chosen_tool=scene.chosen,
+            scores=[round(float(s), 4) for s in scene.scores],
             reset_pose=result.reset_pose,
             delta_poses=result.delta_poses,
             tool_poses=result.tool_poses,
             generated=generated,
             reset_sample=best,
-            reset_fit_m=fits or [reset.fit_cost],
-            reset_cost=reset.cost,
+            reset_fit_m=fits or [aligned.fit_cost],
+            reset_cost=aligned.cost,
             delta_cost=result.delta_cost,
             task=task,
-            timings=timings,
+            timings=lap.times,
         )
+
+    @torch.no_grad()
+    def _score_tools(self, observation, goal, tools, rng) -> _Scene:
+        """The scene in the model frame and D_score of every candidate tool (the best is chosen)."""
+        net, model = self.net, self.net.config
+        dough = torch.from_numpy(resample(observation, model.dough_points, rng))[None]
+        goal_t = torch.from_numpy(resample(goal, model.goal_points, rng))[None]
+        centre, radius = scene_frame(dough, goal_t)
+        dough, goal_t = to_model(dough, centre, radius), to_model(goal_t, centre, radius)
+        feature = net.encode_scene(dough, goal_t)
+        clouds = torch.stack([torch.from_numpy(resample(t, model.tool_points, rng)) for t in tools])
+        features = net.encode_tool(canonical_tool(clouds, radius.expand(len(tools))))
+        scores = torch.sigmoid(net.score_logits(feature.expand(len(tools), -1), features))
+        chosen = int(scores.argmax())
+        return _Scene(dough, goal_t, centre, radius, feature, clouds[chosen : chosen + 1], scores, chosen)
+
+    @torch.no_grad()
+    def _draw_reset_samples(self, scene: _Scene, tool: np.ndarray, rng, g) -> _ResetSamples:
+        """G_reset's samples of the chosen tool at the reset pose: `reset_samples` in the principal frame of all
+        its points, as many again in that frame turned over where the sign of its second axis is a guess; only
+        their first rank_generated_points are generated (enough to rank them; points flow independently)."""
+        config, net, model = self.config, self.net, self.net.config
+        full = torch.from_numpy(tool.astype(np.float32))
+        frames = principal_frame_variants(full - full.mean(0), config.frame_skew_min)
+        V, K = len(frames), config.reset_samples
+        own = net.encode_tool(canonical_tool(scene.tool_cloud.expand(V, -1, -1), scene.radius.expand(V), frames))
+        condition = net.reset_condition(scene.feature.expand(V, -1), own).repeat_interleave(K, 0)
+        points = torch.from_numpy(resample(tool, model.generated_points, rng))[None].expand(V, -1, -1)
+        source = canonical_tool(points, scene.radius.expand(V), frames).repeat_interleave(K, 0)
+        likeliest = model.rotation_modes > 0 and config.rotation_pick == "likeliest"
+        rotation = net.sample_rotation(condition, likeliest=True) if likeliest else None  # None: drawn
+        x0 = net.reset_source(source, condition, g, rotation=rotation)
+        split = config.rank_generated_points if len(x0) > 1 else x0.shape[1]
+        heads = net.flow_reset(x0[:, :split], condition, config.sampling_steps)
+        return _ResetSamples(x0, condition, heads, split, frames=V, per_frame=K, scene=scene)
+
+    def _rank_reset_samples(self, reset: _ResetSamples, tool, observation, pose_config) -> tuple[list[float], int]:
+        """Coarse-align the real tool to each sample; returns every fit [m] and the kept sample's index (one of
+        the turned frame's only where it fits better by frame_fit_margin_m). One sample: nothing to rank."""
+        config, K = self.config, reset.per_frame
+        if len(reset.x0) == 1:
+            return [], 0
+        coarse = replace(pose_config, num_reset_inits=config.rank_inits, fast_min_inits=config.rank_inits,
+                         fast_points=config.rank_points, fast_icp_iters=config.rank_icp_iters, fast_refine_iters=0,
+                         fast_final_iters=0)  # fmt: skip
+        fits = [align_reset(tool, observation, self._to_metres(h, reset.scene), coarse).fit_cost for h in reset.heads]
+        best = int(np.argmin(fits[:K]))
+        if reset.frames == 2 and min(fits[K:]) < fits[best] - config.frame_fit_margin_m:  # clearly the better frame
+            best = K + int(np.argmin(fits[K:]))
+        return fits, best
+
+    def _complete_sample(self, reset: _ResetSamples, best: int) -> torch.Tensor:
+        """(1, M, 3) the kept sample with all its points (model frame)."""
+        sample = reset.heads[best : best + 1]
+        if reset.split < reset.x0.shape[1]:  # flow_reset runs without autograd
+            rest = self.net.flow_reset(reset.x0[best : best + 1, reset.split :], reset.condition[best : best + 1],
+                                       self.config.sampling_steps)  # fmt: skip
+            sample = torch.cat([sample, rest], 1)
+        return sample
+
+    @torch.no_grad()
+    def _generate_path(self, scene: _Scene, tool, sample, reset_pose, rng) -> np.ndarray:
+        """(H+1, M, 3) P^gen_0..H [m, dough frame]: G_path's flows of P^gen_0 (the real tool at T_0, or the kept
+        sample with path_start "generated") turned into one rigid motion per step."""
+        if self.config.path_start == "aligned":
+            placed = transforms.apply(reset_pose, resample(tool, self.net.config.generated_points, rng))
+            start = to_model(torch.from_numpy(placed.astype(np.float32))[None], scene.centre, scene.radius)
+        else:
+            start = sample
+        moved = apply_motions(flows_to_motions(start, self.net.path_flows(scene.dough, start, scene.goal)), start)[0]
+        return (torch.cat([start, moved]) * scene.radius + scene.centre).numpy()
+
+    @staticmethod
+    def _to_metres(points: torch.Tensor, scene: _Scene) -> np.ndarray:
+        """(M, 3) model-frame points -> metres in the dough frame."""
+        return (points * scene.radius + scene.centre).numpy()
+
+
+@dataclass
+class _Scene:
+    """The request in the model frame: dough (1, N, 3), goal (1, N, 3), the frame's centre and radius, the scene
+    feature, the chosen tool's resampled cloud (1, M, 3), every candidate's score and the chosen index."""
+
+    dough: torch.Tensor
+    goal: torch.Tensor
+    centre: torch.Tensor
+    radius: torch.Tensor
+    feature: torch.Tensor
+    tool_cloud: torch.Tensor
+    scores: torch.Tensor
+    chosen: int
+
+
+@dataclass
+class _ResetSamples:
+    """G_reset's sources x0 (S, M, 3), conditions (S, C) and the first `split` points of each sample (heads);
+    S = frames x per_frame."""
+
+    x0: torch.Tensor
+    condition: torch.Tensor
+    heads: torch.Tensor
+    split: int
+    frames: int
+    per_frame: int
+    scene: _Scene
+
+
+class _Laps:
+    """Accumulates the seconds since the previous lap under a stage's key."""
+
+    def __init__(self):
+        self.times: dict[str, float] = {}
+        self._clock = time.perf_counter()
+
+    def __call__(self, key: str) -> None:
+        now = time.perf_counter()
+        self.times[key], self._clock = self.times.get(key, 0.0) + now - self._clock, now

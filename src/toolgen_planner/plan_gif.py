@@ -14,7 +14,8 @@ def write_plan_gif(path: str | Path, observation, goal, tool, plan, fps: int = 8
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    from toolgen_common.images import figure_image, write_gif
 
     rng = np.random.default_rng(0)
 
@@ -45,9 +46,9 @@ def write_plan_gif(path: str | Path, observation, goal, tool, plan, fps: int = 8
         ax.set_title(f"waypoint {t}/{len(real) - 1} (t = {0.5 * t:.1f} s), tool {plan.chosen_tool}")
         ax.legend(loc="upper left", fontsize=7, markerscale=4)
 
-    animation = FuncAnimation(fig, draw, frames=len(real))
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    animation.save(path, writer=PillowWriter(fps=fps))
+    images = []
+    for t in range(len(real)):
+        draw(t)
+        images.append(figure_image(fig))
     plt.close(fig)
-    return path
+    return write_gif(path, images, fps)

@@ -14,8 +14,9 @@ import numpy as np
 import open3d as o3d
 from scipy.spatial.transform import Rotation
 
+from toolgen_common import transforms
 from toolgen_common.poses import look_at_camera
-from toolgen_common.validation import ConfigError, check_range
+from toolgen_common.validation import check_range, check_vector
 from toolgen_sim_bridge.tools import TriMesh
 
 TABLE, DOUGH, TOOL = 0, 1, 2
@@ -23,17 +24,19 @@ TABLE, DOUGH, TOOL = 0, 1, 2
 
 @dataclass(frozen=True)
 class CameraRigConfig:
-    width: int = 320
+    """Three virtual depth cameras around the workspace, looking at its centre."""
+
+    width: int = 320  # depth image size [px]
     height: int = 288
     focal_px: float = 252.0  # Azure-Kinect-like NFOV, binned 2x2
-    distance_m: float = 0.6
-    elevation_deg: float = 50.0
-    azimuths_deg: tuple[float, float, float] = (0.0, 120.0, 240.0)
-    depth_noise_m: float = 0.001
-    dropout: float = 0.02
+    distance_m: float = 0.6  # from the workspace centre
+    elevation_deg: float = 50.0  # above the table plane
+    azimuths_deg: tuple[float, float, float] = (0.0, 120.0, 240.0)  # around the vertical axis
+    depth_noise_m: float = 0.001  # Gaussian depth noise
+    dropout: float = 0.02  # share of pixels without a return
     calibration_error: tuple[float, float] = (0.0, 0.0)  # (m, deg) applied to cameras 1 and 2's nominal poses
-    table_half_size_m: float = 0.4
-    max_range_m: float = 1.5
+    table_half_size_m: float = 0.4  # the rendered table
+    max_range_m: float = 1.5  # farther returns are dropped
 
     def __post_init__(self):
         check_range("width", self.width, 8, 4096, integer=True)
@@ -41,8 +44,8 @@ class CameraRigConfig:
         check_range("focal_px", self.focal_px, 0.0, 1e5, low_inclusive=False)
         check_range("distance_m", self.distance_m, 0.0, 10.0, low_inclusive=False)
         check_range("elevation_deg", self.elevation_deg, 0.0, 90.0)
-        if len(self.azimuths_deg) != 3:
-            raise ConfigError(f"azimuths_deg must name 3 cameras, got {self.azimuths_deg!r}")
+        check_vector("azimuths_deg", self.azimuths_deg, 3, -360.0, 360.0)
+        check_vector("calibration_error", self.calibration_error, 2)
         check_range("depth_noise_m", self.depth_noise_m, 0.0, 0.1)
         check_range("dropout", self.dropout, 0.0, 1.0, high_inclusive=False)
         check_range("calibration_error m", self.calibration_error[0], 0.0, 1.0)
@@ -95,7 +98,7 @@ def render_views(
         z_mesh = hit["t_hit"].numpy() * unit[:, 2]
         label = np.where(hit["geometry_ids"].numpy() == 0, TABLE, TOOL).astype(np.uint8)
         # Splat the dough particles: the front of each sphere, over the pixels it covers.
-        pc = (particles - T[:3, 3]) @ T[:3, :3]
+        pc = transforms.to_frame(particles, T)
         pc = pc[pc[:, 2] > 0.05]
         z_dough = np.full(W * H, np.inf)
         pu = pc[:, 0] / pc[:, 2] * f + W / 2 - 0.5
@@ -136,4 +139,4 @@ def render_views(
 
 def to_world(view: CameraView, true_pose: bool = False) -> np.ndarray:
     T = view.true_extrinsics if true_pose else view.extrinsics
-    return view.points @ T[:3, :3].T + T[:3, 3]
+    return transforms.apply(T, view.points)

@@ -9,8 +9,9 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from PIL import Image  # noqa: E402
-from scipy.spatial.transform import Rotation  # noqa: E402
+
+from toolgen_common import transforms  # noqa: E402
+from toolgen_common.images import figure_image, write_gif  # noqa: E402
 
 DOUGH, GOAL, TOOL = "#c8883a", "#3a7bc8", "#555555"
 VIEW_ELEVATION_DEG = {"roll": 35.0, "cut": 70.0, "small_scoop": 20.0, "large_scoop": 20.0}
@@ -18,7 +19,7 @@ VIEW_ELEVATION_DEG = {"roll": 35.0, "cut": 70.0, "small_scoop": 20.0, "large_sco
 
 def tool_cloud_world(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
     """(M, 3) tool-frame points -> world with a (7,) pose."""
-    return Rotation.from_quat(pose[3:]).apply(points) + pose[:3]
+    return transforms.apply(transforms.make_transform(transforms.quat_to_matrix(pose[3:]), pose[:3]), points)
 
 
 def _panel(ax, title, dough=None, goal=None, tool=None, limits=None, max_points=3000, elevation=30.0):
@@ -86,13 +87,9 @@ def render_gif(
         tool = tool_clouds[t] if tool_clouds is not None else None
         _panel(fig.add_subplot(projection="3d"), f"{title}  step {t}", dough, goal, tool, limits, 2500, elevation)
         fig.tight_layout()
-        fig.canvas.draw()
-        images.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3]))
+        images.append(figure_image(fig))
         plt.close(fig)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0, optimize=True)
-    return path
+    return write_gif(path, images, fps)
 
 
 def render_contact_sheet(path, rows) -> Path:
