@@ -116,7 +116,7 @@ def test_no_forbidden_import_arrows():
 @pytest.mark.parametrize(
     "source, module, expected",
     [
-        ("from toolgen_planner.geometry import chamfer\n", "toolgen_sim_bridge.rollout", "may not depend"),
+        ("from toolgen_planner.geometry import chamfer\n", "toolgen_sim_bridge.sim.rollout", "may not depend"),
         ("import toolgen_executor.kinematics\n", COMMON + ".cli_support", "may not depend"),
         ("from toolgen_app import cli\n", "toolgen_planner.cli", "may not depend"),
         ("def f():\n    from toolgen_planner.node import main\n", "toolgen_planner.client", "node module"),
@@ -207,3 +207,15 @@ def test_the_docstring_check_catches_a_module_that_does_not_exist_and_one_left_o
     ros_doc = doc.replace("ROS: only `node` and `cli`.", "ROS: only `cli`.")
     monkeypatch.setattr(sys.modules[__name__], "package_doc", lambda package: ros_doc)
     assert any("toolgen_executor.node imports ROS" in p for p in docstring_problems("toolgen_executor"))
+
+
+def test_the_simulator_subpackage_imports_neither_the_demonstrations_nor_the_bridge():
+    sim = [name for name in MODULES if name.startswith("toolgen_sim_bridge.sim.")]
+    assert len(sim) >= 10
+    arrows = [
+        f"{name} imports {imported}"
+        for name in sim
+        for imported in imports_of(name, MODULES[name])
+        if imported.startswith(("toolgen_sim_bridge.demos", "toolgen_sim_bridge.bridge"))
+    ]
+    assert not arrows

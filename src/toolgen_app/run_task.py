@@ -36,7 +36,7 @@ from toolgen_common.panda import PandaModel
 from toolgen_common.poses import pose_matrix
 from toolgen_common.ros_conversions import code_name, stamp_to_seconds
 from toolgen_common.validation import check_bool, check_range, check_vector
-from toolgen_sim_bridge.bridge import BridgeConfig
+from toolgen_sim_bridge.bridge.core import BridgeConfig
 
 
 @dataclass(frozen=True)
@@ -232,7 +232,7 @@ def _score(session: GraphSession) -> dict:
 def _write_gif(path: Path, session: GraphSession, perceived: dict, config: RunTaskConfig, title: str) -> Path | None:
     """The fused dough and tool as perceived during the motion, in the dough frame, with the goal faint."""
     from toolgen_common.pointcloud2 import cloud_to_numpy
-    from toolgen_sim_bridge.render import VIEW_ELEVATION_DEG, render_gif
+    from toolgen_sim_bridge.sim.render import VIEW_ELEVATION_DEG, render_gif
 
     fused = session.fused_sets()
     if not fused or not config.gif_frames:

@@ -1,6 +1,6 @@
 """The demonstration dataset's on-disk schema (version 2) and its validating loader: numpy only.
 
-The simulator writes it (toolgen_sim_bridge.demo_generation); the models read it.
+The simulator writes it (toolgen_sim_bridge.demos.generation); the models read it.
 
 Layout of a dataset folder:
   manifest.json           schema version, profile, versions, per-demo entries (file, task, index, seed, split)

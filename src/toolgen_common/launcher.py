@@ -59,7 +59,7 @@ BUILTIN_GRAPHS: dict[str, tuple[NodeSpec, ...]] = {
     "executor": (NodeSpec("executor", "toolgen_executor.node"),),
     "perception": (NodeSpec("perception", "toolgen_perception.node"),),
     "planner_executor": (NodeSpec("planner", "toolgen_planner.node"), NodeSpec("executor", "toolgen_executor.node")),
-    "sim_bridge": (NodeSpec("sim_bridge", "toolgen_sim_bridge.node"),),
+    "sim_bridge": (NodeSpec("sim_bridge", "toolgen_sim_bridge.bridge.node"),),
     # The whole graph on the simulator: everyone on the bridge's /clock; perception reads the bridge's rig.
     # Four nodes share the CPU with the simulator: cameras at 1 Hz, a fusion every 2 s, one torch thread, and
     # simulated time at most half as fast as wall time, so that a starved executor does not fall behind /clock.
@@ -69,7 +69,7 @@ BUILTIN_GRAPHS: dict[str, tuple[NodeSpec, ...]] = {
     "sim": (
         NodeSpec(
             "sim_bridge",
-            "toolgen_sim_bridge.node",
+            "toolgen_sim_bridge.bridge.node",
             (
                 "--ros-args",
                 "-p",

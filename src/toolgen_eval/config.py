@@ -63,7 +63,7 @@ def held_out_seeds(goals: int) -> list[int]:
 class EvalConfig:
     """What the episodes of a results folder depend on (with the weights and the simulator: config.json)."""
 
-    profile: str = "cpu"  # simulator profile (toolgen_sim_bridge.config)
+    profile: str = "cpu"  # simulator profile (toolgen_sim_bridge.sim.config)
     goals_per_tool: int = 5  # held-out goals per task and tool (seeds 9, 19, ...)
     steps_per_waypoint: int = 5  # bounded tracking steps per waypoint (the simulator protocol, K = 5)
     reset_samples: int = 3  # ToolGen's G_reset samples

@@ -35,18 +35,18 @@ def run_episode(spec: EpisodeSpec, planner, config, threads: int | None = None, 
     folder for the episode's clouds (clouds/NAME.npz: the dough at the start and end, the goal, the tool and its
     start and end poses; the report's pictures of the worst episodes) and, with `gif`, gifs/NAME.gif.
     `goal_cache`: a folder where the scoops' simulated goals are kept (see `scoop_goal`)."""
-    from toolgen_sim_bridge.demo_generation import worker_sim
-    from toolgen_sim_bridge.library import load_library_tool
-    from toolgen_sim_bridge.plan_execution import dough_frame, execute_plan, settle
-    from toolgen_sim_bridge.rollout import chamfer_scores, simulate
-    from toolgen_sim_bridge.tasks import sample_task, scripted_actions
+    from toolgen_sim_bridge.demos.generation import worker_sim
+    from toolgen_sim_bridge.sim.library import load_library_tool
+    from toolgen_sim_bridge.sim.plan_execution import dough_frame, execute_plan, settle
+    from toolgen_sim_bridge.sim.rollout import chamfer_scores, simulate
+    from toolgen_sim_bridge.sim.tasks import sample_task, scripted_actions
 
     started = time.perf_counter()
     sim, sim_config = worker_sim(config.profile, spec.task, threads)
     instance = sample_task(spec.task, spec.goal_seed, sim_config.n_particles,
                            random_initial_pose=spec.setting != "train")  # fmt: skip
     if spec.setting == "user":  # a user's mesh (spec.tool its path), in its own frame
-        from toolgen_sim_bridge.rollout import load_tool
+        from toolgen_sim_bridge.sim.rollout import load_tool
 
         tool = load_tool(mesh_path=spec.tool, friction=config.mesh_friction, resolution=sim_config.sdf_resolution,
                          scale=config.mesh_scale, longest_side_m=config.mesh_longest_side_m)  # fmt: skip
@@ -64,8 +64,8 @@ def run_episode(spec: EpisodeSpec, planner, config, threads: int | None = None, 
     elif spec.method == "trajopt":  # the oracle: privileged (the simulator itself), not a learned method
         from dataclasses import replace
 
-        from toolgen_sim_bridge.config import TrajOptConfig
-        from toolgen_sim_bridge.trajopt import optimise_actions
+        from toolgen_sim_bridge.demos.trajopt import optimise_actions
+        from toolgen_sim_bridge.sim.config import TrajOptConfig
 
         if instance.goal is not None:  # Roll, Cut: from the scripted skill towards the geometric goal
             start = scripted
@@ -112,8 +112,8 @@ def scoop_goal(sim, instance, scripted, profile: str, cache: Path | None = None)
     """A scoop's goal: the dough where the scripted skill with the training tool takes it. It depends on the task,
     the goal seed and the simulator profile only (not on the method, the setting or the tool: the dough settles
     with the tool lifted out), so with `cache` it is simulated once and kept as CACHE/PROFILE_TASK_SEED.npy."""
-    from toolgen_sim_bridge.library import load_library_tool
-    from toolgen_sim_bridge.rollout import simulate
+    from toolgen_sim_bridge.sim.library import load_library_tool
+    from toolgen_sim_bridge.sim.rollout import simulate
 
     path = Path(cache) / f"{profile}_{instance.task}_{instance.seed}.npy" if cache is not None else None
     if path is not None and path.is_file():
@@ -134,7 +134,7 @@ def episode_name(spec: EpisodeSpec) -> str:
 
 
 def _keep(out: Path, spec: EpisodeSpec, frames, tool_poses, goal, tool_points, ncd: float, gif: bool) -> None:
-    from toolgen_sim_bridge.render import render_gif, tool_cloud_world
+    from toolgen_sim_bridge.sim.render import render_gif, tool_cloud_world
 
     name = episode_name(spec)
     (out / "clouds").mkdir(parents=True, exist_ok=True)

@@ -169,7 +169,7 @@ def worst_episodes(rows: list[dict], out: Path, method: str = "toolgen") -> Path
     import numpy as np
 
     from toolgen_eval.episodes import EpisodeSpec, episode_name
-    from toolgen_sim_bridge.render import render_contact_sheet
+    from toolgen_sim_bridge.sim.render import render_contact_sheet
 
     sheet = []
     for task, worst in worst_per_task(rows, method).items():

@@ -34,7 +34,7 @@ def plan_episodes(methods, settings, tasks, config: EvalConfig, tool_meshes=()) 
     """Every (method, setting, task, tool, held-out goal), goal by goal: all episodes of the first goal, then all of
     the second, ..., so that a run stopped at any point holds the same goals for every method. The references
     (scripted skill, TrajOpt oracle) only in the train setting (config.REFERENCES)."""
-    from toolgen_sim_bridge.library import novel_tools, training_tool
+    from toolgen_sim_bridge.sim.library import novel_tools, training_tool
 
     for name in methods:
         if name not in METHODS and method_lambdas(name) is None:
@@ -193,7 +193,7 @@ def evaluate(methods, settings, tasks, out_dir, config: EvalConfig | None = None
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     log = out / "episodes.jsonl"
-    from toolgen_sim_bridge.config import sim_config
+    from toolgen_sim_bridge.sim.config import sim_config
 
     identity = {"weights": _weights_identity(weights or default_weights()),
                 "baseline_weights": _weights_identity(baseline_weights or default_baseline_weights()),

@@ -8,23 +8,23 @@ import sys
 
 from toolgen_common import TASKS
 from toolgen_common.cli_support import EXIT_FAILURE, EXIT_OK, add_benchmark, add_task_argument, config_default
-from toolgen_sim_bridge.config import DEFAULT_STEPS_PER_WAYPOINT, PROFILES, SVD_METHODS, SimConfig
+from toolgen_sim_bridge.sim.config import DEFAULT_STEPS_PER_WAYPOINT, PROFILES, SVD_METHODS, SimConfig
 
 ARCHS = ("cpu", "cuda")
 
 
 def _cmd_sim_rollout(args) -> int:
     from toolgen_common.poses import load_tool_poses
-    from toolgen_sim_bridge.config import sim_config
-    from toolgen_sim_bridge.rollout import load_actions, load_tool, run_rollout
-    from toolgen_sim_bridge.runtime import init_taichi
-    from toolgen_sim_bridge.tasks import task_config
+    from toolgen_sim_bridge.sim.config import sim_config
+    from toolgen_sim_bridge.sim.rollout import load_actions, load_tool, run_rollout
+    from toolgen_sim_bridge.sim.runtime import init_taichi
+    from toolgen_sim_bridge.sim.tasks import task_config
 
     if sum([args.actions is not None, args.scripted, args.poses is not None]) != 1:
         raise ValueError("give exactly one of --actions FILE, --poses FILE and --scripted")
     tool_name = args.tool if args.tool or args.tool_mesh else None
     if tool_name is None and args.tool_mesh is None:
-        from toolgen_sim_bridge.library import training_tool
+        from toolgen_sim_bridge.sim.library import training_tool
 
         tool_name = training_tool(args.task).name
     config = sim_config(args.profile, n_particles=args.particles) if args.particles else None
@@ -39,7 +39,7 @@ def _cmd_sim_rollout(args) -> int:
                          plan=plan, steps_per_waypoint=args.steps_per_waypoint)  # fmt: skip
     summary = result.summary()
     if args.render or args.png:
-        from toolgen_sim_bridge.render import VIEW_ELEVATION_DEG, render_gif, render_summary, tool_cloud_world
+        from toolgen_sim_bridge.sim.render import VIEW_ELEVATION_DEG, render_gif, render_summary, tool_cloud_world
 
         clouds = [tool_cloud_world(tool.points, p) for p in result.tool_poses]
         title = f"{result.task} / {result.tool}  NCD {result.normalized_chamfer_decrease:.2f}"
@@ -68,7 +68,7 @@ def _cmd_sim_rollout(args) -> int:
 
 
 def _cmd_sim_tools(args) -> int:
-    from toolgen_sim_bridge.library import write_library
+    from toolgen_sim_bridge.sim.library import write_library
 
     manifest = write_library(args.out, suffix=args.format)
     print(json.dumps({"manifest": str(manifest)}))
@@ -76,7 +76,7 @@ def _cmd_sim_tools(args) -> int:
 
 
 def _cmd_tools_import(args) -> int:
-    from toolgen_sim_bridge.user_tools import import_tool
+    from toolgen_sim_bridge.sim.user_tools import import_tool
 
     report = import_tool(args.mesh, args.name, args.tasks, friction=args.friction, scale=args.scale,
                          longest_side_m=args.longest_side, library=args.library)  # fmt: skip
@@ -87,14 +87,14 @@ def _cmd_tools_import(args) -> int:
 
 
 def _cmd_tools_list(args) -> int:
-    from toolgen_sim_bridge.user_tools import list_tools
+    from toolgen_sim_bridge.sim.user_tools import list_tools
 
     print(json.dumps(list_tools(args.library), indent=2))
     return EXIT_OK
 
 
 def _cmd_demos_generate(args) -> int:
-    from toolgen_sim_bridge.demo_generation import generate
+    from toolgen_sim_bridge.demos.generation import generate
 
     report = generate(args.out, args.per_task, args.tasks or TASKS, workers=args.workers, ray_address=args.ray_address,
                       profile=args.profile, base_seed=args.seed, refine_iters=args.refine_iters,
@@ -104,7 +104,7 @@ def _cmd_demos_generate(args) -> int:
 
 
 def _cmd_demos_check(args) -> int:
-    from toolgen_sim_bridge.demo_check import check
+    from toolgen_sim_bridge.demos.check import check
 
     report = check(args.dir, replay_per_task=args.replay, sheet_per_task=args.sheet)
     print(json.dumps({k: report[k] for k in ("demos", "invalid", "flagged", "per_task", "files")}, indent=2))
@@ -120,7 +120,7 @@ def _cmd_demos_examples(args) -> int:
 
 
 def _cmd_demos_oracle(args) -> int:
-    from toolgen_sim_bridge.oracle import run_oracle
+    from toolgen_sim_bridge.demos.oracle import run_oracle
 
     report = run_oracle(args.task, args.seeds, args.iterations, n_particles=args.particles, out=args.out)
     print(json.dumps(report, indent=2))
@@ -128,19 +128,19 @@ def _cmd_demos_oracle(args) -> int:
 
 
 def _bench_sim(args) -> dict:
-    from toolgen_sim_bridge.bench import run
+    from toolgen_sim_bridge.sim.bench import run
 
     return run(args.svd)
 
 
 def _bench_episodes(args) -> dict:
-    from toolgen_sim_bridge.bench import episodes
+    from toolgen_sim_bridge.sim.bench import episodes
 
     return episodes(args.task, args.batch, args.threads)
 
 
 def _bench_sim_physics(args) -> dict:
-    from toolgen_sim_bridge.bench import physics
+    from toolgen_sim_bridge.sim.bench import physics
 
     return physics(args.tasks, args.seed)
 

@@ -96,7 +96,7 @@ def test_exit_codes_tell_bad_input_from_runtime_failures():
     from toolgen_common.cli_support import EXIT_BAD_INPUT, EXIT_FAILURE, exit_code_for
     from toolgen_common.points import EmptyCloudError
     from toolgen_executor.safety import LimitViolationError
-    from toolgen_sim_bridge.env import SimulationDivergedError
+    from toolgen_sim_bridge.sim.env import SimulationDivergedError
 
     assert exit_code_for(EmptyCloudError("tool: the cloud has no points")) == EXIT_BAD_INPUT
     assert exit_code_for(FileNotFoundError("x.npy")) == EXIT_BAD_INPUT

@@ -7,8 +7,8 @@ from toolgen_common.validation import ConfigError, check_choice, check_range
 from toolgen_executor.config import ExecutorConfig, IKConfig, SmoothingConfig, WorkspaceBox
 from toolgen_perception.config import FusionConfig
 from toolgen_planner.config import PoseOptConfig
-from toolgen_sim_bridge.cameras import CameraRigConfig
-from toolgen_sim_bridge.config import SimConfigError, TrajOptConfig, sim_config
+from toolgen_sim_bridge.sim.cameras import CameraRigConfig
+from toolgen_sim_bridge.sim.config import SimConfigError, TrajOptConfig, sim_config
 
 
 def test_checks_name_the_field_and_the_allowed_values():

@@ -117,10 +117,10 @@ def test_a_results_folder_may_grow_by_goals_and_tools_but_not_change_its_episode
 def test_a_scoops_goal_is_simulated_once_per_task_and_seed(tmp_path, monkeypatch):
     import numpy as np
 
-    import toolgen_sim_bridge.rollout as rollout
+    import toolgen_sim_bridge.sim.rollout as rollout
     from toolgen_eval.episodes import scoop_goal
-    from toolgen_sim_bridge.config import sim_config
-    from toolgen_sim_bridge.tasks import sample_task
+    from toolgen_sim_bridge.sim.config import sim_config
+    from toolgen_sim_bridge.sim.tasks import sample_task
 
     calls = []
 

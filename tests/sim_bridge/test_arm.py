@@ -5,7 +5,7 @@ import pytest
 
 from toolgen_common.panda import DQ_MAX, Q_MAX, Q_READY
 from toolgen_common.validation import ConfigError
-from toolgen_sim_bridge.arm import ArmConfig, CommandError, SimulatedPanda
+from toolgen_sim_bridge.bridge.arm import ArmConfig, CommandError, SimulatedPanda
 
 RATE = 100.0
 

@@ -6,7 +6,7 @@ import pytest
 
 from toolgen_common import HORIZON
 from toolgen_common.poses import pose_matrix
-from toolgen_sim_bridge.bridge import BridgeConfig, SimBridgeCore
+from toolgen_sim_bridge.bridge.core import BridgeConfig, SimBridgeCore
 
 RATE_HZ = 100.0
 
@@ -52,9 +52,9 @@ def test_far_from_the_dough_the_tool_moves_without_simulating(bridge):
 
 def test_a_scripted_roll_streamed_as_joint_commands_flattens_the_dough(bridge):
     from toolgen_executor.kinematics import PandaKinematics
-    from toolgen_sim_bridge.library import load_library_tool
-    from toolgen_sim_bridge.rollout import simulate
-    from toolgen_sim_bridge.tasks import sample_task, scripted_actions
+    from toolgen_sim_bridge.sim.library import load_library_tool
+    from toolgen_sim_bridge.sim.rollout import simulate
+    from toolgen_sim_bridge.sim.tasks import sample_task, scripted_actions
 
     sim = bridge.sim
     instance = sample_task("roll", 0, sim.config.n_particles)

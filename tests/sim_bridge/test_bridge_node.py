@@ -20,7 +20,7 @@ from toolgen_common.panda import Q_READY
 from toolgen_common.pointcloud2 import cloud_to_numpy
 from toolgen_common.ros_spin import BackgroundNode
 from toolgen_perception.rig import load_rig
-from toolgen_sim_bridge.bridge import BridgeConfig
+from toolgen_sim_bridge.bridge.core import BridgeConfig
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 RELIABLE = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
@@ -69,7 +69,7 @@ def sim_seconds(stamp) -> float:
 @pytest.fixture(scope="module")
 def bridge(tmp_path_factory):
     folder = tmp_path_factory.mktemp("bridge")
-    node = NodeProcess("toolgen_sim_bridge.node", "--ros-args", "-p", f"rig_out:={folder / 'rig.yaml'}",
+    node = NodeProcess("toolgen_sim_bridge.bridge.node", "--ros-args", "-p", f"rig_out:={folder / 'rig.yaml'}",
                        "-p", "camera_rate_hz:=4.0", log_path=folder / "bridge.log")  # fmt: skip
     node.wait_for_output("sim bridge ready")
     client = Client()
@@ -178,12 +178,12 @@ def test_the_executor_on_simulated_time_rolls_the_dough_through_the_bridge(bridg
     from toolgen_common import HORIZON
     from toolgen_common.poses import pose_matrix
     from toolgen_common.ros_conversions import matrix_to_pose, matrix_to_transform
-    from toolgen_sim_bridge.bridge import BridgeConfig
-    from toolgen_sim_bridge.demo_generation import worker_sim
-    from toolgen_sim_bridge.library import load_library_tool
-    from toolgen_sim_bridge.plan_execution import dough_frame, settle
-    from toolgen_sim_bridge.rollout import simulate
-    from toolgen_sim_bridge.tasks import sample_task, scripted_actions
+    from toolgen_sim_bridge.bridge.core import BridgeConfig
+    from toolgen_sim_bridge.demos.generation import worker_sim
+    from toolgen_sim_bridge.sim.library import load_library_tool
+    from toolgen_sim_bridge.sim.plan_execution import dough_frame, settle
+    from toolgen_sim_bridge.sim.rollout import simulate
+    from toolgen_sim_bridge.sim.tasks import sample_task, scripted_actions
 
     client, _, _ = bridge
     executor = NodeProcess("toolgen_executor.node", "--ros-args", "-p", "use_sim_time:=true",

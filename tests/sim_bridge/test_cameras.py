@@ -5,9 +5,9 @@ import pytest
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from toolgen_sim_bridge.cameras import DOUGH, TABLE, TOOL, CameraRigConfig, render_views, rig_poses, to_world
-from toolgen_sim_bridge.library import load_library_tool
-from toolgen_sim_bridge.tasks import sample_task
+from toolgen_sim_bridge.sim.cameras import DOUGH, TABLE, TOOL, CameraRigConfig, render_views, rig_poses, to_world
+from toolgen_sim_bridge.sim.library import load_library_tool
+from toolgen_sim_bridge.sim.tasks import sample_task
 
 NOISE = 0.001
 

@@ -30,7 +30,7 @@ def graph(tmp_path_factory):
     folder = tmp_path_factory.mktemp("loop")
     rig = folder / "rig.yaml"
     nodes = {
-        "bridge": NodeProcess("toolgen_sim_bridge.node", "--ros-args", "-p", f"rig_out:={rig}",
+        "bridge": NodeProcess("toolgen_sim_bridge.bridge.node", "--ros-args", "-p", f"rig_out:={rig}",
                               "-p", "camera_rate_hz:=1.0", "-p", "max_real_time_factor:=0.5",
                               log_path=folder / "bridge.log"),
         "perception": NodeProcess("toolgen_perception.node", "--ros-args", "-p", f"rig:={rig}",

@@ -10,12 +10,18 @@ from scipy.spatial.transform import Rotation
 from toolgen_common import HORIZON, TASKS
 from toolgen_common.geometry import normalized_chamfer_decrease
 from toolgen_common.validation import ConfigError
-from toolgen_sim_bridge.config import MaterialConfig, SimConfigError, sim_config
-from toolgen_sim_bridge.env import ActionLimitError, check_actions, clip_actions
-from toolgen_sim_bridge.library import LIBRARY, load_library_tool, novel_tools, training_tool, write_library
-from toolgen_sim_bridge.mesh_import import read_mesh
-from toolgen_sim_bridge.tasks import UnknownTaskError, particles_per_cell, sample_task, scripted_actions, task_config
-from toolgen_sim_bridge.tools import ToolMeshError, TriMesh, box, lathe, make_tool, save_mesh
+from toolgen_sim_bridge.sim.config import MaterialConfig, SimConfigError, sim_config
+from toolgen_sim_bridge.sim.env import ActionLimitError, check_actions, clip_actions
+from toolgen_sim_bridge.sim.library import LIBRARY, load_library_tool, novel_tools, training_tool, write_library
+from toolgen_sim_bridge.sim.mesh_import import read_mesh
+from toolgen_sim_bridge.sim.tasks import (
+    UnknownTaskError,
+    particles_per_cell,
+    sample_task,
+    scripted_actions,
+    task_config,
+)
+from toolgen_sim_bridge.sim.tools import ToolMeshError, TriMesh, box, lathe, make_tool, save_mesh
 
 
 def test_profiles_validate_and_report_their_stability_numbers():
@@ -96,7 +102,7 @@ def test_novel_tools_test_generalisation(tmp_path):
 
 
 def test_random_frames_move_the_tool_frame_not_the_tool():
-    from toolgen_sim_bridge.library import in_random_frame
+    from toolgen_sim_bridge.sim.library import in_random_frame
 
     mesh = training_tool("cut").mesh()
     moved, new_T_old = in_random_frame(mesh, seed=4)

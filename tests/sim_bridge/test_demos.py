@@ -23,7 +23,7 @@ from toolgen_common.dataset import (
     skill_version,
     split_of,
 )
-from toolgen_sim_bridge.tasks import SKILL_VERSIONS
+from toolgen_sim_bridge.sim.tasks import SKILL_VERSIONS
 
 SMALL = ("--particles", "2048")
 

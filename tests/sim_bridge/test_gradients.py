@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from toolgen_sim_bridge.config import sim_config
+from toolgen_sim_bridge.sim.config import sim_config
 
 pytestmark = pytest.mark.slow
 
@@ -19,11 +19,11 @@ CONFIG = sim_config("cpu", grid_size=32, n_particles=512, substeps_per_step=8, s
 
 
 def test_action_gradients_match_finite_differences():
-    from toolgen_sim_bridge.runtime import init_taichi
+    from toolgen_sim_bridge.sim.runtime import init_taichi
 
     init_taichi("cpu")
-    from toolgen_sim_bridge.env import DoughSim, Scene
-    from toolgen_sim_bridge.library import load_library_tool
+    from toolgen_sim_bridge.sim.env import DoughSim, Scene
+    from toolgen_sim_bridge.sim.library import load_library_tool
 
     rng = np.random.default_rng(0)
     particles = rng.uniform([-0.03, -0.03, 0.0], [0.03, 0.03, 0.03], (CONFIG.n_particles, 3)).astype(np.float32)
@@ -73,12 +73,12 @@ def test_action_gradients_match_finite_differences():
 
 
 def test_trajopt_oracle_lowers_its_loss_and_respects_the_limits():
-    from toolgen_sim_bridge.config import TrajOptConfig
-    from toolgen_sim_bridge.env import check_actions
-    from toolgen_sim_bridge.library import load_library_tool
-    from toolgen_sim_bridge.runtime import init_taichi
-    from toolgen_sim_bridge.tasks import sample_task
-    from toolgen_sim_bridge.trajopt import optimise_actions
+    from toolgen_sim_bridge.demos.trajopt import optimise_actions
+    from toolgen_sim_bridge.sim.config import TrajOptConfig
+    from toolgen_sim_bridge.sim.env import check_actions
+    from toolgen_sim_bridge.sim.library import load_library_tool
+    from toolgen_sim_bridge.sim.runtime import init_taichi
+    from toolgen_sim_bridge.sim.tasks import sample_task
 
     init_taichi("cpu")
     config = sim_config("cpu", grid_size=32, n_particles=512, substeps_per_step=8, substep_dt_s=4e-4,
@@ -97,11 +97,11 @@ def test_trajopt_oracle_lowers_its_loss_and_respects_the_limits():
 def test_the_written_out_g2p_adjoint_equals_taichis():
     # The reverse pass uses g2p_grad_by_env, an adjoint written by hand for speed; Taichi's own g2p.grad is
     # the reference. The state is a substep of the pin pressing into the dough.
-    from toolgen_sim_bridge.runtime import init_taichi
+    from toolgen_sim_bridge.sim.runtime import init_taichi
 
     init_taichi("cpu")
-    from toolgen_sim_bridge.env import DoughSim, Scene
-    from toolgen_sim_bridge.library import load_library_tool
+    from toolgen_sim_bridge.sim.env import DoughSim, Scene
+    from toolgen_sim_bridge.sim.library import load_library_tool
 
     rng = np.random.default_rng(0)
     particles = rng.uniform([-0.03, -0.03, 0.0], [0.03, 0.03, 0.03], (CONFIG.n_particles, 3)).astype(np.float32)

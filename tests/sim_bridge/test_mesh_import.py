@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from toolgen_sim_bridge.mesh_import import ToolImportWarning, read_mesh
-from toolgen_sim_bridge.rollout import load_tool
-from toolgen_sim_bridge.tools import ToolMeshError, make_tool
+from toolgen_sim_bridge.sim.mesh_import import ToolImportWarning, read_mesh
+from toolgen_sim_bridge.sim.rollout import load_tool
+from toolgen_sim_bridge.sim.tools import ToolMeshError, make_tool
 
 BOX_CORNERS = np.array([[x, y, z] for z in (0, 1) for y in (0, 1) for x in (0, 1)], dtype=float)
 BOX_QUADS = [(1, 3, 4, 2), (5, 6, 8, 7), (1, 2, 6, 5), (2, 4, 8, 6), (4, 3, 7, 8), (3, 1, 5, 7)]  # outward, 1-based
@@ -125,11 +125,11 @@ def test_what_cannot_be_used_is_named(tmp_path):
 
 
 def test_a_rollout_runs_with_every_imported_mesh(corpus):
-    from toolgen_sim_bridge.config import sim_config
-    from toolgen_sim_bridge.env import DoughSim
-    from toolgen_sim_bridge.rollout import simulate
-    from toolgen_sim_bridge.runtime import init_taichi
-    from toolgen_sim_bridge.tasks import sample_task
+    from toolgen_sim_bridge.sim.config import sim_config
+    from toolgen_sim_bridge.sim.env import DoughSim
+    from toolgen_sim_bridge.sim.rollout import simulate
+    from toolgen_sim_bridge.sim.runtime import init_taichi
+    from toolgen_sim_bridge.sim.tasks import sample_task
 
     init_taichi("cpu")
     config = sim_config("cpu", n_particles=2048)

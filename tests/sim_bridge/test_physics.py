@@ -6,28 +6,28 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from toolgen_common import TASKS
-from toolgen_sim_bridge.config import sim_config
-from toolgen_sim_bridge.env import ActionLimitError, SceneError, SimulationDivergedError
-from toolgen_sim_bridge.library import LIBRARY, load_library_tool
-from toolgen_sim_bridge.plan_execution import SETTLE_STEPS
-from toolgen_sim_bridge.rollout import chamfer_scores
-from toolgen_sim_bridge.tasks import sample_task, scripted_actions
+from toolgen_sim_bridge.sim.config import sim_config
+from toolgen_sim_bridge.sim.env import ActionLimitError, SceneError, SimulationDivergedError
+from toolgen_sim_bridge.sim.library import LIBRARY, load_library_tool
+from toolgen_sim_bridge.sim.plan_execution import SETTLE_STEPS
+from toolgen_sim_bridge.sim.rollout import chamfer_scores
+from toolgen_sim_bridge.sim.tasks import sample_task, scripted_actions
 
 CONFIG = sim_config("cpu")
 
 
 @pytest.fixture(scope="module")
 def DoughSim():
-    from toolgen_sim_bridge.runtime import init_taichi
+    from toolgen_sim_bridge.sim.runtime import init_taichi
 
     init_taichi("cpu")
-    from toolgen_sim_bridge import env
+    from toolgen_sim_bridge.sim import env
 
     return env.DoughSim
 
 
 def roll_scene(seed=0, press=0.0):
-    from toolgen_sim_bridge.env import Scene
+    from toolgen_sim_bridge.sim.env import Scene
 
     instance = sample_task("roll", seed, CONFIG.n_particles)
     pose = instance.reset_pose.copy()
@@ -40,8 +40,8 @@ def local_sdf(tool, pose, points):
 
 
 def test_taichi_is_not_initialised_on_import():
-    import toolgen_sim_bridge.env  # noqa: F401
-    from toolgen_sim_bridge import runtime
+    import toolgen_sim_bridge.sim.env  # noqa: F401
+    from toolgen_sim_bridge.sim import runtime
 
     assert runtime.initialised_arch() in (None, "cpu")  # only the fixture initialises it
 
@@ -82,7 +82,7 @@ def test_same_seed_same_rollout_and_batched_equals_single(DoughSim):
 
 def test_paper_profile_steps_on_the_cpu(DoughSim):
     """The GPU profile's shapes (128^3 grid, 30k particles, 39 substeps) are valid kernels on the CPU too."""
-    from toolgen_sim_bridge.env import Scene
+    from toolgen_sim_bridge.sim.env import Scene
 
     config = sim_config("paper")
     instance = sample_task("small_scoop", 0, config.n_particles)
@@ -135,8 +135,8 @@ def test_bad_scenes_and_actions_are_rejected(DoughSim):
 def test_every_library_tool_collides(DoughSim):
     """All tools in one batch, in their canonical frames: each is pushed 2 cm into a dough block; the dough must
     move away from it."""
-    from toolgen_sim_bridge.env import Scene
-    from toolgen_sim_bridge.tools import make_tool
+    from toolgen_sim_bridge.sim.env import Scene
+    from toolgen_sim_bridge.sim.tools import make_tool
 
     tools = [make_tool(spec.name, spec.canonical_mesh()) for spec in LIBRARY]
     instance = sample_task("cut", 0, CONFIG.n_particles)
@@ -160,7 +160,7 @@ def test_every_library_tool_collides(DoughSim):
 
 def test_scripted_skills_do_their_tasks(DoughSim):
     """The four tasks in one batch of four environments, each with its training tool."""
-    from toolgen_sim_bridge.env import Scene
+    from toolgen_sim_bridge.sim.env import Scene
 
     instances = [sample_task(task, 0, CONFIG.n_particles) for task in TASKS]
     sim = DoughSim(CONFIG, len(TASKS))
@@ -182,7 +182,7 @@ def test_scripted_skills_do_their_tasks(DoughSim):
 
 
 def test_a_rollout_does_not_depend_on_what_ran_before(DoughSim):
-    from toolgen_sim_bridge.rollout import simulate
+    from toolgen_sim_bridge.sim.rollout import simulate
 
     sim = DoughSim(CONFIG, 1)
 
@@ -198,7 +198,7 @@ def test_a_rollout_does_not_depend_on_what_ran_before(DoughSim):
 def test_a_plan_executed_on_the_settled_scene_does_not_settle_it_again(DoughSim):
     """The evaluation settles the scene to observe it, plans, then executes on that same state (settled=True):
     the same dough as settling again (up to the atomic adds' order), and refused on a simulator not left so."""
-    from toolgen_sim_bridge.plan_execution import PlanError, execute_plan, settle
+    from toolgen_sim_bridge.sim.plan_execution import PlanError, execute_plan, settle
 
     instance = sample_task("roll", 0, CONFIG.n_particles)
     tool = load_library_tool("pin_plain")
@@ -221,7 +221,7 @@ def test_a_plan_executed_on_the_settled_scene_does_not_settle_it_again(DoughSim)
 def test_plans_executed_batched_equal_each_executed_alone(DoughSim):
     """execute_plans runs one episode per environment: the same frames and poses as one execute_plan each, with
     different tools and plans that need different numbers of tracking steps."""
-    from toolgen_sim_bridge.plan_execution import dough_frame, execute_plan, execute_plans
+    from toolgen_sim_bridge.sim.plan_execution import dough_frame, execute_plan, execute_plans
 
     instances = [sample_task("roll", seed, CONFIG.n_particles, random_initial_pose=True) for seed in (0, 1)]
     tools = [load_library_tool("pin_plain"), load_library_tool("pin_slim")]

@@ -8,8 +8,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from toolgen_common.poses import PoseError, load_tool_poses, pose_matrix, pose_vectors
-from toolgen_sim_bridge.config import sim_config
-from toolgen_sim_bridge.plan_execution import (
+from toolgen_sim_bridge.sim.config import sim_config
+from toolgen_sim_bridge.sim.plan_execution import (
     PlanError,
     check_plan,
     dough_frame,
@@ -78,10 +78,10 @@ def test_a_plan_aligned_to_a_scripted_demo_scores_like_the_demo(task):
     """The acceptance check of the simulator protocol: the scripted skill's tool trajectory becomes generated
     clouds, the fast pose optimiser aligns the same tool to them, and executing those poses scores within 0.05."""
     from toolgen_planner.pose_optimisation import align_tool
-    from toolgen_sim_bridge.library import load_library_tool, training_tool
-    from toolgen_sim_bridge.rollout import run_rollout
-    from toolgen_sim_bridge.runtime import init_taichi
-    from toolgen_sim_bridge.tasks import task_config
+    from toolgen_sim_bridge.sim.library import load_library_tool, training_tool
+    from toolgen_sim_bridge.sim.rollout import run_rollout
+    from toolgen_sim_bridge.sim.runtime import init_taichi
+    from toolgen_sim_bridge.sim.tasks import task_config
 
     init_taichi("cpu")
     config = task_config(CONFIG, task)
@@ -98,9 +98,9 @@ def test_a_plan_aligned_to_a_scripted_demo_scores_like_the_demo(task):
 def test_the_benchmark_no_longer_leaks_the_answer():
     """The training pin's script replayed with a novel pin in a random frame rolls nothing: a policy has to find
     the reset pose for the tool it gets (with the same pin in its canonical frame the script scored 0.91)."""
-    from toolgen_sim_bridge.library import load_library_tool, training_tool
-    from toolgen_sim_bridge.rollout import run_rollout
-    from toolgen_sim_bridge.runtime import init_taichi
+    from toolgen_sim_bridge.sim.library import load_library_tool, training_tool
+    from toolgen_sim_bridge.sim.rollout import run_rollout
+    from toolgen_sim_bridge.sim.runtime import init_taichi
 
     init_taichi("cpu")
     config = sim_config("cpu", n_particles=4096)

@@ -10,8 +10,8 @@ import pytest
 from PIL import Image
 
 from toolgen_common.poses import pose_matrix
-from toolgen_sim_bridge.plan_execution import dough_frame
-from toolgen_sim_bridge.tools import lathe, save_mesh
+from toolgen_sim_bridge.sim.plan_execution import dough_frame
+from toolgen_sim_bridge.sim.tools import lathe, save_mesh
 
 
 def toolgen(*args, timeout=600):

@@ -13,7 +13,7 @@ from toolgen_interfaces.srv import ResetScene
 
 from toolgen_common.pointcloud2 import cloud_to_numpy
 from toolgen_common.ros_spin import BackgroundNode
-from toolgen_sim_bridge.bridge import BridgeConfig
+from toolgen_sim_bridge.bridge.core import BridgeConfig
 
 
 def wait_for(path, text, proc, timeout_s=120.0):

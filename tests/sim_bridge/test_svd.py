@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 
 @pytest.fixture(scope="module")
 def ti():
-    from toolgen_sim_bridge.runtime import init_taichi
+    from toolgen_sim_bridge.sim.runtime import init_taichi
 
     init_taichi("cpu")
     import taichi
@@ -30,7 +30,7 @@ def dough_like(n, rng):
 
 
 def test_the_jacobi_svd_factorises_dough_deformations_as_taichis_does(ti):
-    from toolgen_sim_bridge.mpm import jacobi_svd
+    from toolgen_sim_bridge.sim.mpm import jacobi_svd
 
     n = 4096
     F = dough_like(n, np.random.default_rng(0))
@@ -70,7 +70,7 @@ def test_the_warm_started_svd_stays_exact_over_thousands_of_substeps(ti):
     """Each particle deforms a little per substep, as in a rollout, and carries its V to the next factorisation:
     F stays rebuilt to the sweeps' tolerance (the rotations' rounding, left to accumulate in V, rebuilt it 100x worse
     than float precision)."""
-    from toolgen_sim_bridge.mpm import WARM_SVD_TOLERANCE, warm_jacobi_svd
+    from toolgen_sim_bridge.sim.mpm import WARM_SVD_TOLERANCE, warm_jacobi_svd
 
     n, substeps = 512, 2000
     rng = np.random.default_rng(3)
@@ -106,10 +106,10 @@ def test_the_fast_svd_rolls_the_dough_as_the_original_path_does(ti, fast):
     """~20 s each: Roll's scripted press and first strokes (20 steps) under Taichi's factorisation and a fast one:
     the dough differs by well under a tenth of a cell (bench sim-physics reports the full 50-step rollouts of every
     task)."""
-    from toolgen_sim_bridge.config import sim_config
-    from toolgen_sim_bridge.env import DoughSim, Scene
-    from toolgen_sim_bridge.library import load_library_tool
-    from toolgen_sim_bridge.tasks import sample_task, scripted_actions
+    from toolgen_sim_bridge.sim.config import sim_config
+    from toolgen_sim_bridge.sim.env import DoughSim, Scene
+    from toolgen_sim_bridge.sim.library import load_library_tool
+    from toolgen_sim_bridge.sim.tasks import sample_task, scripted_actions
 
     ends = {}
     for svd in ("sifakis", fast):

@@ -18,11 +18,11 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from toolgen_common.poses import PoseError, check_rigid_poses, pose_vectors
-from toolgen_sim_bridge.config import DEFAULT_STEPS_PER_WAYPOINT, SimConfig
-from toolgen_sim_bridge.env import DoughSim, Scene
-from toolgen_sim_bridge.motion import end_pose
-from toolgen_sim_bridge.tasks import TaskInstance
-from toolgen_sim_bridge.tools import Tool, to_tool_frame
+from toolgen_sim_bridge.sim.config import DEFAULT_STEPS_PER_WAYPOINT, SimConfig
+from toolgen_sim_bridge.sim.env import DoughSim, Scene
+from toolgen_sim_bridge.sim.motion import end_pose
+from toolgen_sim_bridge.sim.tasks import TaskInstance
+from toolgen_sim_bridge.sim.tools import Tool, to_tool_frame
 
 SETTLE_STEPS = 10  # zero-action steps with the tool lifted out before the episode (as the release)
 

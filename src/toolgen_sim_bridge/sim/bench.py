@@ -20,10 +20,10 @@ import numpy as np
 
 
 def _measure(batch: int, substeps: int, svd: str) -> dict:
-    from toolgen_sim_bridge.config import sim_config
-    from toolgen_sim_bridge.env import DoughSim, Scene
-    from toolgen_sim_bridge.library import load_library_tool
-    from toolgen_sim_bridge.tasks import sample_task
+    from toolgen_sim_bridge.sim.config import sim_config
+    from toolgen_sim_bridge.sim.env import DoughSim, Scene
+    from toolgen_sim_bridge.sim.library import load_library_tool
+    from toolgen_sim_bridge.sim.tasks import sample_task
 
     config = sim_config("cpu", svd=svd)
     tool = load_library_tool("pin_plain")
@@ -50,7 +50,7 @@ def _measure(batch: int, substeps: int, svd: str) -> dict:
 
 
 def child(mode: str, svd: str) -> dict:
-    from toolgen_sim_bridge.runtime import init_taichi
+    from toolgen_sim_bridge.sim.runtime import init_taichi
 
     t0 = time.perf_counter()
     init_taichi("cpu")
@@ -58,9 +58,9 @@ def child(mode: str, svd: str) -> dict:
     single = _measure(1, 320, svd)
     out = {"compile_s": init_s + single["first_step_s"]}
     if mode == "full":
-        from toolgen_sim_bridge.config import sim_config
-        from toolgen_sim_bridge.library import load_library_tool
-        from toolgen_sim_bridge.rollout import run_rollout
+        from toolgen_sim_bridge.sim.config import sim_config
+        from toolgen_sim_bridge.sim.library import load_library_tool
+        from toolgen_sim_bridge.sim.rollout import run_rollout
 
         batched = _measure(4, 320, svd)
         episode = (sim_config("cpu", svd=svd), "roll", load_library_tool("pin_plain"))
@@ -82,7 +82,7 @@ def child(mode: str, svd: str) -> dict:
 
 def run(svd: str | None = None) -> dict:
     """svd None: the configuration's default."""
-    from toolgen_sim_bridge.config import sim_config
+    from toolgen_sim_bridge.sim.config import sim_config
 
     svd = svd or sim_config("cpu").svd
     with tempfile.TemporaryDirectory(prefix="toolgen-taichi-cache-") as cache:
@@ -90,7 +90,10 @@ def run(svd: str | None = None) -> dict:
         results = []
         for mode in ("full", "warm"):
             proc = subprocess.run(
-                [sys.executable, "-m", "toolgen_sim_bridge.bench", mode, svd], env=env, capture_output=True, text=True
+                [sys.executable, "-m", "toolgen_sim_bridge.sim.bench", mode, svd],
+                env=env,
+                capture_output=True,
+                text=True,
             )
             if proc.returncode != 0:
                 raise RuntimeError(f"bench child ({mode}) failed:\n{proc.stderr[-2000:]}")
@@ -121,12 +124,12 @@ def physics(tasks=None, seed: int = 0, threads: int | None = None) -> dict:
     each fast one from the original at the end, the normalized Chamfer decrease of each, and the seconds each
     rollout took."""
     from toolgen_common import HORIZON, TASKS
-    from toolgen_sim_bridge.config import SVD_METHODS, sim_config
-    from toolgen_sim_bridge.env import DoughSim
-    from toolgen_sim_bridge.library import load_library_tool
-    from toolgen_sim_bridge.rollout import chamfer_scores, simulate
-    from toolgen_sim_bridge.runtime import init_taichi
-    from toolgen_sim_bridge.tasks import sample_task, scripted_actions, task_config
+    from toolgen_sim_bridge.sim.config import SVD_METHODS, sim_config
+    from toolgen_sim_bridge.sim.env import DoughSim
+    from toolgen_sim_bridge.sim.library import load_library_tool
+    from toolgen_sim_bridge.sim.rollout import chamfer_scores, simulate
+    from toolgen_sim_bridge.sim.runtime import init_taichi
+    from toolgen_sim_bridge.sim.tasks import sample_task, scripted_actions, task_config
 
     init_taichi("cpu", cpu_threads=threads)
     fast = [svd for svd in SVD_METHODS if svd != "sifakis"]
@@ -162,13 +165,13 @@ def episodes(task: str = "roll", batch: int = 4, threads: int | None = None) -> 
     hour of both and how far their dough frames end up apart."""
     from toolgen_common import HORIZON
     from toolgen_common.poses import pose_matrix
-    from toolgen_sim_bridge.config import sim_config
-    from toolgen_sim_bridge.env import DoughSim
-    from toolgen_sim_bridge.library import load_library_tool, novel_tools, training_tool
-    from toolgen_sim_bridge.motion import end_pose
-    from toolgen_sim_bridge.plan_execution import dough_frame, execute_plan, execute_plans
-    from toolgen_sim_bridge.runtime import init_taichi
-    from toolgen_sim_bridge.tasks import sample_task, scripted_actions, task_config
+    from toolgen_sim_bridge.sim.config import sim_config
+    from toolgen_sim_bridge.sim.env import DoughSim
+    from toolgen_sim_bridge.sim.library import load_library_tool, novel_tools, training_tool
+    from toolgen_sim_bridge.sim.motion import end_pose
+    from toolgen_sim_bridge.sim.plan_execution import dough_frame, execute_plan, execute_plans
+    from toolgen_sim_bridge.sim.runtime import init_taichi
+    from toolgen_sim_bridge.sim.tasks import sample_task, scripted_actions, task_config
 
     init_taichi("cpu", cpu_threads=threads)
     config = task_config(sim_config("cpu"), task)

@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 from toolgen_common import transforms
 from toolgen_common.poses import look_at_camera
 from toolgen_common.validation import check_range, check_vector
-from toolgen_sim_bridge.tools import TriMesh
+from toolgen_sim_bridge.sim.tools import TriMesh
 
 TABLE, DOUGH, TOOL = 0, 1, 2
 

@@ -18,8 +18,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from toolgen_common import HORIZON, TASKS
-from toolgen_sim_bridge.config import SimConfig
-from toolgen_sim_bridge.library import TOOLS_BY_NAME, training_tool
+from toolgen_sim_bridge.sim.config import SimConfig
+from toolgen_sim_bridge.sim.library import TOOLS_BY_NAME, training_tool
 
 TABLE_Z = 0.0
 PARKING_HEIGHT_M = 0.2  # the tool's initial pose is this high above the dough centre

@@ -14,13 +14,13 @@ import torch
 
 from toolgen_common import HORIZON
 from toolgen_common.geometry import normalized_chamfer_decrease, task_chamfer
-from toolgen_sim_bridge.config import SimConfig
-from toolgen_sim_bridge.env import DoughSim, kept_sim
-from toolgen_sim_bridge.library import in_random_frame, load_library_tool
-from toolgen_sim_bridge.mesh_import import ToolImportWarning, read_mesh
-from toolgen_sim_bridge.plan_execution import DEFAULT_STEPS_PER_WAYPOINT, PlanExecution, execute_plan, settle
-from toolgen_sim_bridge.tasks import TaskInstance, sample_task, scripted_actions
-from toolgen_sim_bridge.tools import Tool, make_tool, to_tool_frame
+from toolgen_sim_bridge.sim.config import SimConfig
+from toolgen_sim_bridge.sim.env import DoughSim, kept_sim
+from toolgen_sim_bridge.sim.library import in_random_frame, load_library_tool
+from toolgen_sim_bridge.sim.mesh_import import ToolImportWarning, read_mesh
+from toolgen_sim_bridge.sim.plan_execution import DEFAULT_STEPS_PER_WAYPOINT, PlanExecution, execute_plan, settle
+from toolgen_sim_bridge.sim.tasks import TaskInstance, sample_task, scripted_actions
+from toolgen_sim_bridge.sim.tools import Tool, make_tool, to_tool_frame
 
 
 class ActionsFileError(ValueError):

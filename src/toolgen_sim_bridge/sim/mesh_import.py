@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from toolgen_sim_bridge.tools import ToolMeshError, TriMesh
+from toolgen_sim_bridge.sim.tools import ToolMeshError, TriMesh
 
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".glb", ".gltf", ".off")
 PLAUSIBLE_LONGEST_SIDE_M = (0.03, 0.60)  # a hand tool; outside this the units are probably wrong

@@ -14,7 +14,7 @@ _initialised: str | None = None
 def default_cache_dir() -> Path:
     """$TOOLGEN_TAICHI_CACHE, else .cache/taichi at the project root (next to src/)."""
     env = os.environ.get("TOOLGEN_TAICHI_CACHE")
-    return Path(env) if env else Path(__file__).resolve().parents[2] / ".cache" / "taichi"
+    return Path(env) if env else Path(__file__).resolve().parents[3] / ".cache" / "taichi"
 
 
 def init_taichi(

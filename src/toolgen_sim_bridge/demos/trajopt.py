@@ -18,12 +18,12 @@ import numpy as np
 import torch
 
 from toolgen_common.geometry import chamfer, nearest_sq_dist, quat_to_matrix
-from toolgen_sim_bridge.config import SimConfig, TrajOptConfig
-from toolgen_sim_bridge.env import Scene, clip_actions, kept_sim
-from toolgen_sim_bridge.motion import substep_poses
-from toolgen_sim_bridge.plan_execution import SETTLE_STEPS
-from toolgen_sim_bridge.tasks import TaskInstance
-from toolgen_sim_bridge.tools import Tool
+from toolgen_sim_bridge.sim.config import SimConfig, TrajOptConfig
+from toolgen_sim_bridge.sim.env import Scene, clip_actions, kept_sim
+from toolgen_sim_bridge.sim.motion import substep_poses
+from toolgen_sim_bridge.sim.plan_execution import SETTLE_STEPS
+from toolgen_sim_bridge.sim.tasks import TaskInstance
+from toolgen_sim_bridge.sim.tools import Tool
 
 
 @dataclass

@@ -31,18 +31,18 @@ from toolgen_common import HORIZON, transforms
 from toolgen_common.panda import Q_MAX, Q_MIN, PandaModel
 from toolgen_common.poses import PoseError, pose_matrix, pose_vectors
 from toolgen_common.validation import ConfigError, check_bool, check_choice, check_instance, check_range, check_vector
-from toolgen_sim_bridge.arm import ArmConfig, SimulatedPanda
-from toolgen_sim_bridge.cameras import CameraRigConfig, render_views
-from toolgen_sim_bridge.config import PROFILES
-from toolgen_sim_bridge.env import SimulationDivergedError
-from toolgen_sim_bridge.plan_execution import dough_frame, settle, tracking_actions
+from toolgen_sim_bridge.bridge.arm import ArmConfig, SimulatedPanda
+from toolgen_sim_bridge.sim.cameras import CameraRigConfig, render_views
+from toolgen_sim_bridge.sim.config import PROFILES
+from toolgen_sim_bridge.sim.env import SimulationDivergedError
+from toolgen_sim_bridge.sim.plan_execution import dough_frame, settle, tracking_actions
 
 
 @dataclass(frozen=True)
 class BridgeConfig:
     """The sim bridge's scene: simulator profile, arm, grasp, start pose and cameras."""
 
-    profile: str = "cpu"  # simulator profile (toolgen_sim_bridge.config)
+    profile: str = "cpu"  # simulator profile (toolgen_sim_bridge.sim.config)
     mpm_period_s: float = 0.1  # robot time per simulator update
     max_steps_per_period: int = 5  # env steps a simulator update may take to catch up with the arm
     contact_margin_m: float = 0.02  # farther than this from the dough's box, the tool is moved at once
@@ -121,10 +121,10 @@ class SimBridgeCore:
               library=None, mesh: ToolMesh | None = None) -> EpisodeState:  # fmt: skip
         """Sample the task's goal configuration, settle the dough, put the arm at its start holding the tool (a
         library tool by name, the task's training tool by default, or a user's `mesh`)."""
-        from toolgen_sim_bridge.demo_generation import worker_sim
-        from toolgen_sim_bridge.library import load_library_tool
-        from toolgen_sim_bridge.rollout import load_tool, simulate
-        from toolgen_sim_bridge.tasks import sample_task, scripted_actions
+        from toolgen_sim_bridge.demos.generation import worker_sim
+        from toolgen_sim_bridge.sim.library import load_library_tool
+        from toolgen_sim_bridge.sim.rollout import load_tool, simulate
+        from toolgen_sim_bridge.sim.tasks import sample_task, scripted_actions
 
         sim, sim_config = worker_sim(self.config.profile, task, self.threads)
         instance = sample_task(task, goal_seed, sim_config.n_particles)
@@ -259,7 +259,7 @@ class SimBridgeCore:
 
     def chamfers(self) -> tuple[float, float, float]:
         """(normalized Chamfer decrease, Chamfer distance to the goal after the reset, and now [m])."""
-        from toolgen_sim_bridge.rollout import chamfer_scores
+        from toolgen_sim_bridge.sim.rollout import chamfer_scores
 
         return chamfer_scores(self.episode.start_particles, self.sim.particles()[0], self.episode.goal_world)
 
@@ -296,7 +296,7 @@ class BridgeNodeConfig:
 
 def rig_description(config: BridgeConfig, base_frame: str = "panda_link0") -> dict:
     """The perception node's rig file for the bridge's cameras (nominal extrinsics, in the base frame)."""
-    from toolgen_sim_bridge.cameras import rig_poses
+    from toolgen_sim_bridge.sim.cameras import rig_poses
 
     world_in_base = np.eye(4)
     world_in_base[:3, 3] = config.world_in_base

@@ -2,7 +2,7 @@
 divergence checks, and differentiable rollouts (gradients of a loss on the dough states with respect to
 the actions) through Taichi's reverse mode.
 
-Call `toolgen_sim_bridge.runtime.init_taichi(arch)` before building a `DoughSim`.
+Call `toolgen_sim_bridge.sim.runtime.init_taichi(arch)` before building a `DoughSim`.
 """
 
 from __future__ import annotations
@@ -14,10 +14,10 @@ import numpy as np
 import torch
 
 from toolgen_common import HORIZON
-from toolgen_sim_bridge import runtime
-from toolgen_sim_bridge.config import SimConfig
-from toolgen_sim_bridge.motion import final_pose, substep_poses
-from toolgen_sim_bridge.tools import Tool
+from toolgen_sim_bridge.sim import runtime
+from toolgen_sim_bridge.sim.config import SimConfig
+from toolgen_sim_bridge.sim.motion import final_pose, substep_poses
+from toolgen_sim_bridge.sim.tools import Tool
 
 
 class SceneError(ValueError):
@@ -97,8 +97,8 @@ class DoughSim:
 
     def __init__(self, config: SimConfig, batch_size: int = 1, requires_grad: bool = False, horizon: int = HORIZON):
         if runtime.initialised_arch() is None:
-            raise RuntimeError("Taichi is not initialised: call toolgen_sim_bridge.runtime.init_taichi(arch) first")
-        from toolgen_sim_bridge.mpm import MPMSolver
+            raise RuntimeError("Taichi is not initialised: call toolgen_sim_bridge.sim.runtime.init_taichi(arch) first")
+        from toolgen_sim_bridge.sim.mpm import MPMSolver
 
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")

@@ -28,7 +28,7 @@ from toolgen_common.dataset import (
     write_manifest,
 )
 from toolgen_common.progress import Progress
-from toolgen_sim_bridge.tools import to_tool_frame
+from toolgen_sim_bridge.sim.tools import to_tool_frame
 
 
 @dataclass(frozen=True)
@@ -46,7 +46,7 @@ def versions(task: str) -> str:
 
     import taichi
 
-    from toolgen_sim_bridge.tasks import SKILL_VERSIONS
+    from toolgen_sim_bridge.sim.tasks import SKILL_VERSIONS
 
     return json.dumps({"toolgen": version("toolgen-ros2"), "taichi": ".".join(map(str, taichi.__version__)),
                        "numpy": np.__version__, "schema": SCHEMA_VERSION, "skill": SKILL_VERSIONS[task]})  # fmt: skip
@@ -68,10 +68,10 @@ def worker_sim(profile: str, task: str, threads: int | None, n_particles: int = 
     n_particles 0: the task's count."""
     key = (profile, task, n_particles)
     if key not in _WORKER_STATE:
-        from toolgen_sim_bridge.config import sim_config
-        from toolgen_sim_bridge.env import DoughSim
-        from toolgen_sim_bridge.runtime import init_taichi
-        from toolgen_sim_bridge.tasks import task_config
+        from toolgen_sim_bridge.sim.config import sim_config
+        from toolgen_sim_bridge.sim.env import DoughSim
+        from toolgen_sim_bridge.sim.runtime import init_taichi
+        from toolgen_sim_bridge.sim.tasks import task_config
 
         init_taichi("cpu", cpu_threads=threads)
         config = sim_config(profile, n_particles=n_particles) if n_particles else task_config(sim_config(profile), task)
@@ -83,17 +83,17 @@ def make_demo(job: DemoJob, threads: int | None = None) -> Demo:
     """A configuration with the tool parked at a random pose -> the scripted skill (optionally refined toward the
     task's geometric goal) -> its rollout. Goals as the evaluation draws them: the task's geometric goal for Roll
     and Cut, the scripted skill's result for the scoops."""
-    from toolgen_sim_bridge.library import load_library_tool
-    from toolgen_sim_bridge.rollout import chamfer_scores, simulate
-    from toolgen_sim_bridge.tasks import sample_task, scripted_actions
+    from toolgen_sim_bridge.sim.library import load_library_tool
+    from toolgen_sim_bridge.sim.rollout import chamfer_scores, simulate
+    from toolgen_sim_bridge.sim.tasks import sample_task, scripted_actions
 
     sim, config = worker_sim(job.profile, job.task, threads, job.n_particles)
     instance = sample_task(job.task, job.seed, config.n_particles, random_initial_pose=True)
     tool = load_library_tool(instance.tool_name, resolution=config.sdf_resolution)
     actions = scripted_actions(instance, HORIZON, config.max_step_translation_m)
     if job.refine_iters > 0 and instance.goal is not None:
-        from toolgen_sim_bridge.config import TrajOptConfig
-        from toolgen_sim_bridge.trajopt import optimise_actions
+        from toolgen_sim_bridge.demos.trajopt import optimise_actions
+        from toolgen_sim_bridge.sim.config import TrajOptConfig
 
         actions = optimise_actions(
             config, instance, tool, instance.goal, actions, TrajOptConfig(iterations=job.refine_iters)
@@ -138,7 +138,7 @@ def generate(
 ) -> dict:
     """Generate (or finish generating) a dataset; demos whose file exists, loads and was made with the task's
     current scripted skill (tasks.SKILL_VERSIONS) are skipped, others are made (again)."""
-    from toolgen_sim_bridge.tasks import SKILL_VERSIONS
+    from toolgen_sim_bridge.sim.tasks import SKILL_VERSIONS
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

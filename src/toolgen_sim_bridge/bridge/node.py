@@ -16,7 +16,7 @@ Parameters: the fields of `BridgeNodeConfig` (streams, faults: drop_camera, clou
 stall_joint_states, slow_down_s, diverge) and of `BridgeConfig` (profile, mpm_period_s, max_steps_per_period,
 contact_margin_m, random_start_rad), plus arm_lag_s and rig_out. Faults may be changed at run time
 (`ros2 param set`).
-Run: `python -m toolgen_sim_bridge.node --ros-args -p rig_out:=/tmp/rig.yaml`.
+Run: `python -m toolgen_sim_bridge.bridge.node --ros-args -p rig_out:=/tmp/rig.yaml`.
 """
 
 from __future__ import annotations
@@ -41,8 +41,8 @@ from toolgen_common.interfaces import GOAL_CLOUD_TOPIC, JOINT_COMMAND_TOPIC, JOI
 from toolgen_common.node_main import run_node
 from toolgen_common.pointcloud2 import numpy_to_cloud
 from toolgen_common.ros_conversions import stamp_to_seconds
-from toolgen_sim_bridge.arm import ArmConfig, CommandError
-from toolgen_sim_bridge.bridge import BridgeConfig, BridgeNodeConfig, SimBridgeCore, ToolMesh, rig_description
+from toolgen_sim_bridge.bridge.arm import ArmConfig, CommandError
+from toolgen_sim_bridge.bridge.core import BridgeConfig, BridgeNodeConfig, SimBridgeCore, ToolMesh, rig_description
 
 CORE_PARAMETERS = ("profile", "mpm_period_s", "max_steps_per_period", "contact_margin_m", "random_start_rad")
 FAULTS = ("drop_camera", "cloud_noise_m", "stall_joint_states", "slow_down_s", "diverge")
@@ -114,8 +114,8 @@ class SimBridgeNode(Node):
 
     # ---- services ---------------------------------------------------------------------------------
     def _reset(self, request, response):
-        from toolgen_sim_bridge.library import UnknownToolError
-        from toolgen_sim_bridge.tools import ToolMeshError
+        from toolgen_sim_bridge.sim.library import UnknownToolError
+        from toolgen_sim_bridge.sim.tools import ToolMeshError
 
         if request.task not in TASKS:
             response.error_code, response.message = (

@@ -18,7 +18,7 @@ Frames: world metres, z up, table at z = 0; the grid origin is (-L/2, -L/2, -(bo
 import numpy as np
 import taichi as ti
 
-from toolgen_sim_bridge.config import SimConfig
+from toolgen_sim_bridge.sim.config import SimConfig
 
 JACOBI_SWEEPS = 4
 # Taichi's CPU threads do not share a loop of a few iterations evenly (4 heavy ones split about 3:1 here), so a loop

@@ -11,7 +11,7 @@ import numpy as np
 from toolgen_common import TASKS
 from toolgen_common.dataset import TRACKED_POINTS, DatasetError, Demo, load_demo, load_manifest
 from toolgen_common.progress import Progress
-from toolgen_sim_bridge.demo_generation import min_tool_distance, worker_sim
+from toolgen_sim_bridge.demos.generation import min_tool_distance, worker_sim
 
 NO_CONTACT_M = 0.005  # a demo whose tool never came this close to the dough did nothing
 TABLE_EDGE_M = 0.13  # tracked particles beyond this distance from the workspace centre left the table area
@@ -20,9 +20,9 @@ TABLE_EDGE_M = 0.13  # tracked particles beyond this distance from the workspace
 def replay(demo: Demo) -> tuple[np.ndarray, float]:
     """Simulate the demo's actions again from its initial configuration: its tracked particles (H+1, P, 3) and the
     normalized Chamfer decrease over all particles toward the full goal (what the demo stored)."""
-    from toolgen_sim_bridge.library import load_library_tool
-    from toolgen_sim_bridge.rollout import chamfer_scores, simulate
-    from toolgen_sim_bridge.tasks import sample_task
+    from toolgen_sim_bridge.sim.library import load_library_tool
+    from toolgen_sim_bridge.sim.rollout import chamfer_scores, simulate
+    from toolgen_sim_bridge.sim.tasks import sample_task
 
     sim, config = worker_sim(demo.profile, demo.task, None, demo.n_particles)
     instance = sample_task(demo.task, demo.seed, config.n_particles)
@@ -35,7 +35,7 @@ def replay(demo: Demo) -> tuple[np.ndarray, float]:
 
 def flags_of(demo: Demo) -> list[str]:
     """Degenerate demos, judged from the stored trajectory itself (not from its stored summary numbers)."""
-    from toolgen_sim_bridge.library import load_library_tool
+    from toolgen_sim_bridge.sim.library import load_library_tool
 
     flags = []
     closest = min_tool_distance(load_library_tool(demo.tool), demo.tool_poses, demo.dough_steps)
@@ -84,7 +84,7 @@ def check(root: str | Path, replay_per_task: int = 2, sheet_per_task: int = 3) -
             "stored_mean_of_the_replayed": float(np.mean(stored)) if stored else None,
         }  # fmt: skip
     (root / "check.json").write_text(json.dumps(report, indent=1) + "\n")
-    from toolgen_sim_bridge.render import render_contact_sheet
+    from toolgen_sim_bridge.sim.render import render_contact_sheet
 
     render_contact_sheet(
         root / "contact_sheet.png",

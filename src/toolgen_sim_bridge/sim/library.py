@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from toolgen_sim_bridge.tools import (
+from toolgen_sim_bridge.sim.tools import (
     Tool,
     ToolMeshError,
     TriMesh,
@@ -259,7 +259,7 @@ def load_library_tool(
     entry = next((e for e in read_manifest(folder)["tools"] if e["name"] == name), None)
     if entry is None:
         raise UnknownToolError(name, folder)
-    from toolgen_sim_bridge.mesh_import import read_mesh
+    from toolgen_sim_bridge.sim.mesh_import import read_mesh
 
     return _build(name, read_mesh(folder / entry["mesh"]).mesh, float(entry["friction"]), resolution, n_points,
                   frame_seed)  # fmt: skip

@@ -8,16 +8,16 @@ import re
 from pathlib import Path
 
 from toolgen_common import TASKS
-from toolgen_sim_bridge.library import TOOLS_BY_NAME, library_entry, read_manifest, user_library
-from toolgen_sim_bridge.mesh_import import read_mesh
-from toolgen_sim_bridge.tools import make_tool, save_mesh
+from toolgen_sim_bridge.sim.library import TOOLS_BY_NAME, library_entry, read_manifest, user_library
+from toolgen_sim_bridge.sim.mesh_import import read_mesh
+from toolgen_sim_bridge.sim.tools import make_tool, save_mesh
 
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
 
 
 def list_tools(library: str | Path | None = None) -> dict:
     """Built-in and user tools with their tasks."""
-    from toolgen_sim_bridge.library import LIBRARY
+    from toolgen_sim_bridge.sim.library import LIBRARY
 
     folder = user_library(library)
     return {
@@ -56,7 +56,7 @@ def import_tool(
     manifest = read_manifest(folder)
     mesh_file = f"{name}.obj"
     save_mesh(imported.mesh, folder / mesh_file)
-    from toolgen_sim_bridge.render import render_tool_preview
+    from toolgen_sim_bridge.sim.render import render_tool_preview
 
     preview = render_tool_preview(folder / f"{name}.png", tool.points, f"{name}: {Path(mesh_path).name}")
     entry = library_entry(name, imported.mesh, mesh_file, float(friction), novel_for=sorted(tasks),

@@ -19,13 +19,13 @@ from toolgen_common.progress import Progress
 
 
 def run_oracle(task: str, seeds, iterations: int, n_particles: int = 0, out: str | None = None) -> dict:
-    from toolgen_sim_bridge.config import TrajOptConfig, sim_config
-    from toolgen_sim_bridge.env import DoughSim
-    from toolgen_sim_bridge.library import load_library_tool
-    from toolgen_sim_bridge.rollout import chamfer_scores, simulate
-    from toolgen_sim_bridge.runtime import init_taichi
-    from toolgen_sim_bridge.tasks import sample_task, scripted_actions, task_config
-    from toolgen_sim_bridge.trajopt import optimise_actions
+    from toolgen_sim_bridge.demos.trajopt import optimise_actions
+    from toolgen_sim_bridge.sim.config import TrajOptConfig, sim_config
+    from toolgen_sim_bridge.sim.env import DoughSim
+    from toolgen_sim_bridge.sim.library import load_library_tool
+    from toolgen_sim_bridge.sim.rollout import chamfer_scores, simulate
+    from toolgen_sim_bridge.sim.runtime import init_taichi
+    from toolgen_sim_bridge.sim.tasks import sample_task, scripted_actions, task_config
 
     init_taichi("cpu")
     config = sim_config("cpu", n_particles=n_particles) if n_particles else task_config(sim_config("cpu"), task)
