@@ -24,7 +24,7 @@ def _method(name: str) -> str:
 
 
 def _cmd_eval(args) -> int:
-    from toolgen_eval.runner import evaluate
+    from toolgen_eval.runner import RunOptions, evaluate
 
     args.methods_given = args.methods is not None
     args.methods = args.methods or list(METHODS)
@@ -37,9 +37,15 @@ def _cmd_eval(args) -> int:
     config = EvalConfig(goals_per_tool=goals, reset_samples=args.samples, trajopt_iterations=args.trajopt_iterations,
                         mesh_scale=args.scale, mesh_longest_side_m=args.longest_side,
                         mesh_friction=args.friction, novel_tools_per_task=args.novel_tools_per_task)  # fmt: skip
-    summary = evaluate(methods, settings, args.tasks, args.out, config, args.workers, args.weights,
-                       args.baseline_weights, gifs=not args.no_gifs, tool_meshes=args.tool_mesh or (),
-                       report_only=args.report_only, ray_address=args.ray_address)  # fmt: skip
+    options = RunOptions(
+        workers=args.workers,
+        weights=args.weights,
+        baseline_weights=args.baseline_weights,
+        gifs=not args.no_gifs,
+        report_only=args.report_only,
+        ray_address=args.ray_address,
+    )
+    summary = evaluate(methods, settings, args.tasks, args.out, config, args.tool_mesh or (), options)
     print(json.dumps(summary["summary"], indent=1))
     return EXIT_OK
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 import statistics
 import sys
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from toolgen_common.progress import Progress
@@ -181,58 +181,77 @@ def _ray_rows(todo, with_gif, address: str, workers: int, config, weights, threa
         ray.shutdown()
 
 
-def evaluate(methods, settings, tasks, out_dir, config: EvalConfig | None = None, workers: int = 1,
-             weights: str | None = None, baseline_weights: str | None = None, gifs: bool = True,
-             tool_meshes=(), report_only: bool = False, ray_address: str | None = None) -> dict:  # fmt: skip
-    """Run the episodes not yet in OUT/episodes.jsonl, then write the summary and the report of the recorded
-    ones. `report_only`: run nothing (the report of a run in progress or stopped). `ray_address`: run the
-    episodes as Ray tasks instead of `workers` local processes ("local": a private Ray on 127.0.0.1)."""
-    from toolgen_planner.config import default_weights
+@dataclass(frozen=True)
+class RunOptions:
+    """How an evaluation runs, not what it measures: `workers` local processes, or Ray tasks on `ray_address`
+    ("local": a private Ray on 127.0.0.1); the ToolGen and baseline checkpoints (None: the shipped ones); one GIF
+    per method, setting and task; `report_only`: run nothing, report what is recorded."""
 
-    config = config or EvalConfig()
+    workers: int = 1
+    weights: str | None = None
+    baseline_weights: str | None = None
+    gifs: bool = True
+    report_only: bool = False
+    ray_address: str | None = None
+
+
+def _record_configuration(out: Path, config: EvalConfig, options: RunOptions) -> None:
+    """Writes OUT/config.json; refuses an OUT whose recorded episodes were made with another configuration."""
+    from toolgen_planner.config import default_weights
+    from toolgen_sim_bridge.sim.config import sim_config
+
+    identity = {"weights": _weights_identity(options.weights or default_weights()),
+                "baseline_weights": _weights_identity(options.baseline_weights or default_baseline_weights()),
+                "simulator": sim_config(config.profile).describe(), "planner": planner_identity()}  # fmt: skip
+    recorded, settings_now = out / "config.json", {"config": vars(config), **identity}
+    if options.report_only and recorded.is_file():  # a report changes no episode, and keeps the record as it is
+        return
+    before = _episode_identity(json.loads(recorded.read_text())) if recorded.is_file() else None
+    if before is not None and before != _episode_identity(settings_now):
+        raise ValueError(f"{out} holds episodes of another configuration ({recorded}); use another --out")
+    recorded.write_text(json.dumps(settings_now, indent=1) + "\n")
+
+
+def _run_rows(todo: list[EpisodeSpec], with_gif: list[bool], config, options: RunOptions, threads: int, out: Path):
+    """The result rows of `todo`, in order of completion where Ray runs them."""
+    w, bw = options.weights, options.baseline_weights
+    if options.ray_address:
+        return _ray_rows(todo, with_gif, options.ray_address, options.workers, config, w, threads, bw, out)
+    if options.workers <= 1:
+        return (_worker_run(s, config, w, threads, bw, out, g) for s, g in zip(todo, with_gif, strict=True))
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing import get_context
+
+    pool = ProcessPoolExecutor(options.workers, mp_context=get_context("spawn"))
+    n = len(todo)
+    return pool.map(_worker_run, todo, [config] * n, [w] * n, [threads] * n, [bw] * n, [out] * n, with_gif)
+
+
+def evaluate(methods, settings, tasks, out_dir, config: EvalConfig | None = None, tool_meshes=(),
+             options: RunOptions | None = None) -> dict:  # fmt: skip
+    """Run the episodes not yet in OUT/episodes.jsonl, then write the summary and the report of the recorded
+    ones (see RunOptions for how they run)."""
+    config, options = config or EvalConfig(), options or RunOptions()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     log = out / "episodes.jsonl"
-    from toolgen_sim_bridge.sim.config import sim_config
-
-    identity = {"weights": _weights_identity(weights or default_weights()),
-                "baseline_weights": _weights_identity(baseline_weights or default_baseline_weights()),
-                "simulator": sim_config(config.profile).describe(), "planner": planner_identity()}  # fmt: skip
-    recorded, settings_now = out / "config.json", {"config": vars(config), **identity}
-    if not (report_only and recorded.is_file()):  # a report changes no episode, and keeps the record as it is
-        before = _episode_identity(json.loads(recorded.read_text())) if recorded.is_file() else None
-        if before is not None and before != _episode_identity(settings_now):
-            raise ValueError(f"{out} holds episodes of another configuration ({recorded}); use another --out")
-        recorded.write_text(json.dumps(settings_now, indent=1) + "\n")
+    _record_configuration(out, config, options)
     specs = plan_episodes(methods, settings, tasks, config, tool_meshes)
     done = finished(log)
-    todo = [] if report_only else [s for s in specs if s.key not in done]
-    with_gif = [gifs and s.key in gif_sample(specs) for s in todo]
+    todo = [] if options.report_only else [s for s in specs if s.key not in done]
+    with_gif = [options.gifs and s.key in gif_sample(specs) for s in todo]
     bar = Progress(len(todo), "eval")
-    threads = max(1, 2 // workers)
+    threads = max(1, 2 // options.workers)
     with log.open("a") as sink:
-        if ray_address:
-            results = _ray_rows(todo, with_gif, ray_address, workers, config, weights, threads, baseline_weights, out)
-        elif workers <= 1:
-            results = (_worker_run(s, config, weights, threads, baseline_weights, out, g)
-                       for s, g in zip(todo, with_gif, strict=True))  # fmt: skip
-        else:
-            from concurrent.futures import ProcessPoolExecutor
-            from multiprocessing import get_context
-
-            pool = ProcessPoolExecutor(workers, mp_context=get_context("spawn"))
-            n = len(todo)
-            results = pool.map(_worker_run, todo, [config] * n, [weights] * n, [threads] * n, [baseline_weights] * n,
-                               [out] * n, with_gif)  # fmt: skip
-        for row in results:
+        for row in _run_rows(todo, with_gif, config, options, threads, out):
             sink.write(json.dumps(row) + "\n")
             sink.flush()
             done[(row["method"], row["setting"], row["task"], row["tool"], row["goal_seed"])] = row
             bar.advance(f"{row['method']} {row['setting']} {row['task']} {row['goal_seed']} "
                         f"NCD {row['normalized_chamfer_decrease']:.3f}")  # fmt: skip
     rows = [done[s.key] for s in specs if s.key in done]
-    if not report_only:
-        _keep_worst_clouds(rows, out, config, weights, threads, baseline_weights)
+    if not options.report_only:
+        _keep_worst_clouds(rows, out, config, options.weights, threads, options.baseline_weights)
     summary = {"config": vars(config), "summary": summarise(rows), "files": write_report(rows, out)}
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     return summary

@@ -150,6 +150,99 @@ def _initial_weights(initial: dict, path, net, network: str, model_config, log) 
     return state
 
 
+@dataclass
+class _Progress:
+    """What a run carries from epoch to epoch (and last.pt saves): history, best validation record, the epoch to
+    start from, the training minutes before this process, and the checkpoint it was initialised from."""
+
+    history: list[dict]
+    best: dict | None = None
+    start_epoch: int = 0
+    elapsed_before: float = 0.0
+    origin: dict | None = None
+
+
+def _trained_parameters(net, network: str, train_config: TrainConfig) -> list:
+    if network == "toolgen":
+        return net.train_only(train_config.trained_parts)
+    if set(train_config.trained_parts) != set(PARTS):
+        raise ConfigError(f"trained_parts names ToolGen's networks; the baselines train whole, got "
+                          f"{list(train_config.trained_parts)}")  # fmt: skip
+    return list(net.parameters())
+
+
+def _start_or_resume(net, optimiser, g, network, model_config, train_config, resume, init, out, log) -> _Progress:
+    """Loads last.pt into net, optimiser and generator when resuming (its configs must be the same), else the
+    weights of `init` if given; returns the progress to go on from."""
+    last_path = out / "last.pt"
+    if resume and last_path.is_file():
+        state = read_checkpoint(last_path)
+        same = {k: v for k, v in train_config.to_dict().items() if k != "time_limit_min"}
+        if (
+            state.get("network", "toolgen") != network
+            or type(model_config).from_dict(state["model_config"]) != model_config
+            or {k: v for k, v in state["train_config"].items() if k != "time_limit_min"} != same
+        ):
+            raise CheckpointError(f"{last_path}: was trained with other configs; resume with the same ones")
+        net.load_state_dict(state["state_dict"])
+        optimiser.load_state_dict(state["optimiser"])
+        g.set_state(state["generator"])
+        log(f"[train] resuming {last_path} at epoch {state['epoch']}")
+        return _Progress(state["history"], state["best"], state["epoch"], state["elapsed_s"],
+                         state["metadata"].get("initialised_from"))  # fmt: skip
+    if resume:
+        log(f"[train] nothing to resume in {out}; starting")
+    if init is None:
+        return _Progress([])
+    initial = read_checkpoint(init)
+    net.load_state_dict(_initial_weights(initial, init, net, network, model_config, log))
+    log(f"[train] starting from the weights of {init}")
+    return _Progress([], origin={"path": str(init), "metadata": initial["metadata"]})
+
+
+def _train_epoch(net, optimiser, parameters, family, data, model_config, train_config, epoch, total_steps, g):
+    """One pass over the data in a random order; returns each loss term's mean over the epoch's steps."""
+    n, sums = len(data), {}
+    steps_per_epoch = math.ceil(n / train_config.batch_size)
+    order = torch.randperm(n, generator=g)
+    for k in range(steps_per_epoch):
+        step = epoch * steps_per_epoch + k
+        for group in optimiser.param_groups:
+            group["lr"] = _learning_rate(train_config, step, total_steps)
+        batch = family.batch(data, order[k * train_config.batch_size : (k + 1) * train_config.batch_size],
+                             model_config, train_config, g)  # fmt: skip
+        terms = family.losses(net, batch, train_config, g)
+        optimiser.zero_grad(set_to_none=True)
+        terms["total"].backward()
+        torch.nn.utils.clip_grad_norm_(parameters, 1.0)
+        optimiser.step()
+        for key, value in terms.items():
+            sums[key] = sums.get(key, 0.0) + float(value.detach())
+    return {key: value / steps_per_epoch for key, value in sums.items()}
+
+
+def _run_metadata(data_dir, data, validation_demos: int, manifest, train_config, origin) -> dict:
+    """What a checkpoint says about its run: data, tools, configs, commit and command (and the initial weights)."""
+    metadata = {
+        "data": str(data_dir), "train_demos": len(data), "validation_demos": validation_demos,
+        "tasks": sorted(set(data.tasks)), "tool_names": list(data.tool_names), "profile": manifest.get("profile"),
+        "train_config": train_config.to_dict(), "commit": git_commit(), "command": " ".join(["toolgen", *sys.argv[1:]]),
+    }  # fmt: skip
+    if origin is not None:
+        metadata["initialised_from"] = origin
+    return metadata
+
+
+def _save_last(out: Path, net, metadata, optimiser, g, run: _Progress, train_config, epochs_done, elapsed) -> None:
+    """last.pt (everything a resume needs), history.json and curves.png."""
+    save_model(out / "last.pt", net, metadata, {
+        "train_config": train_config.to_dict(), "optimiser": optimiser.state_dict(), "generator": g.get_state(),
+        "history": run.history, "best": run.best, "epoch": epochs_done, "elapsed_s": elapsed,
+    })  # fmt: skip
+    (out / "history.json").write_text(json.dumps(run.history, indent=1) + "\n")
+    plot_curves(run.history, out / "curves.png")
+
+
 def train(
     data_dir: str | Path,
     out_dir: str | Path,
@@ -171,116 +264,58 @@ def train(
     out = Path(out_dir)
     last_path = out / "last.pt"
     torch.set_num_threads(train_config.threads)
-    manifest = load_manifest(data_dir)
     train_demos, val_demos = load_dataset(data_dir, "train"), load_dataset(data_dir, "test")
     data = demo_tensors(train_demos)
     val_data = demo_tensors(val_demos, data.tool_names) if val_demos else None
 
     torch.manual_seed(train_config.seed)
     net = family.net(model_config)
-    if network == "toolgen":
-        parameters = net.train_only(train_config.trained_parts)
-    elif set(train_config.trained_parts) != set(PARTS):
-        raise ConfigError(f"trained_parts names ToolGen's networks; the baselines train whole, got "
-                          f"{list(train_config.trained_parts)}")  # fmt: skip
-    else:
-        parameters = list(net.parameters())
+    parameters = _trained_parameters(net, network, train_config)
     optimiser = torch.optim.AdamW(parameters, lr=train_config.learning_rate, weight_decay=train_config.weight_decay)
     g = torch.Generator().manual_seed(train_config.seed)
-    history: list[dict] = []
-    best: dict | None = None
-    start_epoch, elapsed_before, origin = 0, 0.0, None
-    if resume and last_path.is_file():
-        state = read_checkpoint(last_path)
-        same = {k: v for k, v in train_config.to_dict().items() if k != "time_limit_min"}
-        if (
-            state.get("network", "toolgen") != network
-            or type(model_config).from_dict(state["model_config"]) != model_config
-            or {k: v for k, v in state["train_config"].items() if k != "time_limit_min"} != same
-        ):
-            raise CheckpointError(f"{last_path}: was trained with other configs; resume with the same ones")
-        net.load_state_dict(state["state_dict"])
-        optimiser.load_state_dict(state["optimiser"])
-        g.set_state(state["generator"])
-        history, best = state["history"], state["best"]
-        start_epoch, elapsed_before = state["epoch"], state["elapsed_s"]
-        origin = state["metadata"].get("initialised_from")
-        log(f"[train] resuming {last_path} at epoch {start_epoch}")
-    else:
-        if resume:
-            log(f"[train] nothing to resume in {out}; starting")
-        if init is not None:
-            initial = read_checkpoint(init)
-            net.load_state_dict(_initial_weights(initial, init, net, network, model_config, log))
-            origin = {"path": str(init), "metadata": initial["metadata"]}
-            log(f"[train] starting from the weights of {init}")
+    run = _start_or_resume(net, optimiser, g, network, model_config, train_config, resume, init, out, log)
     out.mkdir(parents=True, exist_ok=True)
 
     n = len(data)
     steps_per_epoch = math.ceil(n / train_config.batch_size)
     total_steps = steps_per_epoch * train_config.epochs
-    metadata = {
-        "data": str(data_dir), "train_demos": n, "validation_demos": len(val_demos),
-        "tasks": sorted(set(data.tasks)), "tool_names": list(data.tool_names), "profile": manifest.get("profile"),
-        "train_config": train_config.to_dict(), "commit": git_commit(), "command": " ".join(["toolgen", *sys.argv[1:]]),
-    }  # fmt: skip
-    if origin is not None:
-        metadata["initialised_from"] = origin
+    metadata = _run_metadata(data_dir, data, len(val_demos), load_manifest(data_dir), train_config, run.origin)
     log(f"[train] {n} training / {len(val_demos)} validation demos, tools {data.tool_names}, "
         f"{steps_per_epoch} steps per epoch, {train_config.epochs} epochs")  # fmt: skip
     started = time.perf_counter()
     net.train()
-    if train_config.time_limit_min > 0 and elapsed_before > 60 * train_config.time_limit_min:
+    start_epoch = run.start_epoch
+    if train_config.time_limit_min > 0 and run.elapsed_before > 60 * train_config.time_limit_min:
         log(f"[train] {last_path} already used its time limit of {train_config.time_limit_min} min; nothing to do")
         start_epoch = train_config.epochs
     epoch = start_epoch
     for epoch in range(start_epoch, train_config.epochs):
-        sums: dict[str, float] = {}
-        order = torch.randperm(n, generator=g)
-        for k in range(steps_per_epoch):
-            step = epoch * steps_per_epoch + k
-            for group in optimiser.param_groups:
-                group["lr"] = _learning_rate(train_config, step, total_steps)
-            batch = family.batch(data, order[k * train_config.batch_size : (k + 1) * train_config.batch_size],
-                                 model_config, train_config, g)  # fmt: skip
-            terms = family.losses(net, batch, train_config, g)
-            optimiser.zero_grad(set_to_none=True)
-            terms["total"].backward()
-            torch.nn.utils.clip_grad_norm_(parameters, 1.0)
-            optimiser.step()
-            for key, value in terms.items():
-                sums[key] = sums.get(key, 0.0) + float(value.detach())
-        elapsed = elapsed_before + time.perf_counter() - started
+        losses_of_epoch = _train_epoch(net, optimiser, parameters, family, data, model_config, train_config, epoch,
+                                       total_steps, g)  # fmt: skip
+        elapsed = run.elapsed_before + time.perf_counter() - started
         record = {"epoch": epoch + 1, "elapsed_s": round(elapsed, 1), "lr": optimiser.param_groups[0]["lr"]}
-        record |= {key: value / steps_per_epoch for key, value in sums.items()}
+        record |= losses_of_epoch
         last_epoch = epoch + 1 == train_config.epochs
         out_of_time = train_config.time_limit_min > 0 and elapsed > 60 * train_config.time_limit_min
         if val_data is not None and ((epoch + 1) % train_config.validate_every == 0 or last_epoch or out_of_time):
             record |= validate(net, val_data, train_config, family)
-            if best is None or family.figure(record) < family.figure(best):
-                best = dict(record)
-                minutes = elapsed / 60
-                progress = {"epochs_done": epoch + 1, "steps_done": (epoch + 1) * steps_per_epoch, "minutes": minutes,
-                            "steps_per_s": (epoch + 1) * steps_per_epoch / elapsed}  # fmt: skip
-                save_model(out / "model.pt", net, metadata | progress | {"validation": best, "epoch": epoch + 1})
-        history.append(record)
-        done = epoch + 1 - start_epoch
-        eta = (elapsed - elapsed_before) / done * (train_config.epochs - epoch - 1)
+            if run.best is None or family.figure(record) < family.figure(run.best):
+                run.best = dict(record)
+                steps = (epoch + 1) * steps_per_epoch
+                progress = {"epochs_done": epoch + 1, "steps_done": steps, "minutes": elapsed / 60,
+                            "steps_per_s": steps / elapsed}  # fmt: skip
+                save_model(out / "model.pt", net, metadata | progress | {"validation": run.best, "epoch": epoch + 1})
+        run.history.append(record)
+        eta = (elapsed - run.elapsed_before) / (epoch + 1 - start_epoch) * (train_config.epochs - epoch - 1)
         shown = " ".join(f"{k} {v:.4g}" for k, v in record.items() if k not in ("epoch", "elapsed_s", "lr"))
         log(f"[train] epoch {epoch + 1}/{train_config.epochs} {shown} | {elapsed / 60:.1f} min, "
             f"ETA {eta / 60:.1f} min")  # fmt: skip
         if (epoch + 1) % train_config.checkpoint_every == 0 or last_epoch or out_of_time:
-            save_model(last_path, net, metadata, {
-                "train_config": train_config.to_dict(), "optimiser": optimiser.state_dict(),
-                "generator": g.get_state(), "history": history, "best": best, "epoch": epoch + 1,
-                "elapsed_s": elapsed,
-            })  # fmt: skip
-            (out / "history.json").write_text(json.dumps(history, indent=1) + "\n")
-            plot_curves(history, out / "curves.png")
+            _save_last(out, net, metadata, optimiser, g, run, train_config, epoch + 1, elapsed)
         if out_of_time:
             log(f"[train] time limit of {train_config.time_limit_min} min reached after epoch {epoch + 1}")
             break
     if val_data is None:
         save_model(out / "model.pt", net, metadata | {"epoch": epoch + 1})
-    minutes = (elapsed_before + time.perf_counter() - started) / 60
-    return TrainingRun(out, history, best, minutes)
+    minutes = (run.elapsed_before + time.perf_counter() - started) / 60
+    return TrainingRun(out, run.history, run.best, minutes)

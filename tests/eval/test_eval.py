@@ -191,13 +191,15 @@ def test_the_quick_profile_runs_toolgen_next_to_tfn_traj_on_every_task(tmp_path)
 
 def test_report_only_summarises_a_stopped_run_without_running_episodes(tmp_path):
     from toolgen_eval.config import EvalConfig
-    from toolgen_eval.runner import evaluate
+    from toolgen_eval.runner import RunOptions, evaluate
 
     spec = {"method": "toolgen", "setting": "novel", "task": "roll", "goal_seed": 9, "plan_s": 1.0}
     scores = {"pin_slim": 0.6, "pin_fat": 0.8}
     rows = [{**spec, "tool": tool, "normalized_chamfer_decrease": ncd} for tool, ncd in scores.items()]
     (tmp_path / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
-    summary = evaluate(["toolgen"], ["novel"], ["roll"], tmp_path, EvalConfig(goals_per_tool=10), report_only=True)
+    summary = evaluate(
+        ["toolgen"], ["novel"], ["roll"], tmp_path, EvalConfig(goals_per_tool=10), options=RunOptions(report_only=True)
+    )
     assert summary["summary"]["toolgen/novel/roll"] == {"mean": 0.7, "std": 0.1, "episodes": 2}
     assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == 2  # nothing ran
     assert "0.70 ± 0.10 (2)" in (tmp_path / "table.md").read_text()
@@ -205,20 +207,20 @@ def test_report_only_summarises_a_stopped_run_without_running_episodes(tmp_path)
 
 def test_a_folder_of_another_planner_is_refused_but_still_reported(tmp_path):
     from toolgen_eval.config import EvalConfig
-    from toolgen_eval.runner import evaluate
+    from toolgen_eval.runner import RunOptions, evaluate
 
     row = {"method": "toolgen", "setting": "novel", "task": "roll", "goal_seed": 9, "plan_s": 1.0, "tool": "pin_slim",
            "normalized_chamfer_decrease": 0.6}  # fmt: skip
     (tmp_path / "episodes.jsonl").write_text(json.dumps(row) + "\n")
     config = EvalConfig(goals_per_tool=10)
-    evaluate(["toolgen"], ["novel"], ["roll"], tmp_path, config, report_only=True)  # records this configuration
+    evaluate(["toolgen"], ["novel"], ["roll"], tmp_path, config, options=RunOptions(report_only=True))  # records it
     record = json.loads((tmp_path / "config.json").read_text())
     assert record["planner"]["sampling_steps"] >= 1
     record["planner"]["sampling_steps"] += 5  # episodes planned with other G_reset steps
     (tmp_path / "config.json").write_text(json.dumps(record))
     with pytest.raises(ValueError, match="another configuration"):
         evaluate(["toolgen"], ["novel"], ["roll"], tmp_path, config)
-    summary = evaluate(["toolgen"], ["novel"], ["roll"], tmp_path, config, report_only=True)
+    summary = evaluate(["toolgen"], ["novel"], ["roll"], tmp_path, config, options=RunOptions(report_only=True))
     assert summary["summary"]["toolgen/novel/roll"]["episodes"] == 1
     assert json.loads((tmp_path / "config.json").read_text()) == record  # the record of the episodes stays
 
@@ -260,8 +262,8 @@ def test_ray_address_runs_each_episode_as_a_ray_task(tmp_path, monkeypatch):
     monkeypatch.setattr(runner, "_worker_run", episode)
     monkeypatch.setattr(runner, "_keep_worst_clouds", lambda *args: None)
     config = EvalConfig(goals_per_tool=2)
-    summary = runner.evaluate(["scripted"], ["train"], ["roll", "cut"], tmp_path, config, workers=2, gifs=False,
-                              ray_address="local")  # fmt: skip
+    options = runner.RunOptions(workers=2, gifs=False, ray_address="local")
+    summary = runner.evaluate(["scripted"], ["train"], ["roll", "cut"], tmp_path, config, options=options)
     assert calls["init"][0]["num_cpus"] == 2 and calls["init"][0]["_node_ip_address"] == "127.0.0.1"
     assert len(calls["tasks"]) == 4 and calls["shutdown"] == 1
     assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == 4
@@ -271,8 +273,9 @@ def test_ray_address_runs_each_episode_as_a_ray_task(tmp_path, monkeypatch):
 @pytest.mark.ray
 def test_a_scripted_episode_runs_on_a_local_ray(tmp_path):
     from toolgen_eval.config import EvalConfig
-    from toolgen_eval.runner import evaluate
+    from toolgen_eval.runner import RunOptions, evaluate
 
-    evaluate(["scripted"], ["train"], ["roll"], tmp_path, EvalConfig(goals_per_tool=1), gifs=False, ray_address="local")
+    options = RunOptions(gifs=False, ray_address="local")
+    evaluate(["scripted"], ["train"], ["roll"], tmp_path, EvalConfig(goals_per_tool=1), options=options)
     (row,) = [json.loads(line) for line in (tmp_path / "episodes.jsonl").read_text().splitlines()]
     assert row["method"] == "scripted" and row["normalized_chamfer_decrease"] > 0.5
