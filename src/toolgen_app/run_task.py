@@ -35,7 +35,7 @@ from toolgen_common.interfaces import DOUGH_CLOUD_TOPIC, DOUGH_POSE_TOPIC, GOAL_
 from toolgen_common.panda import PandaModel
 from toolgen_common.poses import pose_matrix
 from toolgen_common.ros_conversions import code_name, stamp_to_seconds
-from toolgen_common.validation import check_bool, check_range, check_vector
+from toolgen_common.validation import ConfigError, check_bool, check_choice, check_instance, check_range, check_vector
 from toolgen_sim_bridge.bridge.core import BridgeConfig
 
 
@@ -62,10 +62,11 @@ class RunTaskConfig:
     gif_frames: int = 30
 
     def __post_init__(self):
-        if self.task not in TASKS:
-            raise ValueError(f"unknown task {self.task!r}; expected one of {list(TASKS)}")
+        check_choice("task", self.task, TASKS)
+        check_instance("tool", self.tool, str)
+        check_instance("tool_mesh", self.tool_mesh, str)
         if self.tool and self.tool_mesh:
-            raise ValueError("give a tool name or a tool mesh, not both")
+            raise ConfigError("give a tool name or a tool mesh, not both")
         if self.tool_mesh and not Path(self.tool_mesh).is_file():
             raise FileNotFoundError(f"tool mesh {self.tool_mesh} does not exist")
         check_range("waypoint_period_s", self.waypoint_period_s, 0.05, 20.0)

@@ -111,6 +111,8 @@ class TrainConfig(_DictConfig):
     trained_parts: tuple[str, ...] = PARTS  # the networks this run trains (PARTS); the others keep their weights
 
     def __post_init__(self):
+        if isinstance(self.trained_parts, str) or not isinstance(self.trained_parts, list | tuple):
+            raise ConfigError(f"trained_parts must be a list of {PARTS}, got {self.trained_parts!r}")
         object.__setattr__(self, "trained_parts", tuple(self.trained_parts))  # a YAML or JSON list
         if not self.trained_parts or len(set(self.trained_parts)) != len(self.trained_parts):
             raise ConfigError(f"trained_parts must name each of {PARTS} at most once and one at least, "

@@ -39,7 +39,7 @@ def test_checks_name_the_field_and_the_allowed_values():
         (lambda: IKConfig(position_tolerance_m=float("inf")), "position_tolerance_m must be a finite number"),
         (lambda: WorkspaceBox(minimum=(0.9, -0.6, 0.0)), "must be below maximum"),
         (lambda: WorkspaceBox(maximum=(0.8, 0.6)), "must have 3 coordinates"),
-        (lambda: SmoothingConfig(waypoint_period_s=-1.0), r"waypoint_period_s must be in \(0, inf\)"),
+        (lambda: SmoothingConfig(waypoint_period_s=-1.0), r"waypoint_period_s must be in \(0, 3600\]"),
         (lambda: ExecutorConfig(end_link="panda_link7"), r"end_link must be one of \('panda_link8', 'panda_hand"),
         (lambda: ExecutorConfig(joint_state_timeout_s=0.0), r"joint_state_timeout_s must be in \(0, 60\]"),
         (lambda: PoseOptConfig(method="newton"), r"method must be one of \('paper', 'fast'\)"),

@@ -62,7 +62,7 @@ class BridgeConfig:
         check_choice("profile", self.profile, PROFILES)
         check_vector("world_in_base", self.world_in_base, 3, -10.0, 10.0)
         check_vector("q_start", self.q_start, 7, -2 * np.pi, 2 * np.pi)
-        if len(self.start_box_m) != 2:
+        if not isinstance(self.start_box_m, list | tuple) or len(self.start_box_m) != 2:
             raise ConfigError(f"start_box_m must be (minimum, maximum), got {self.start_box_m!r}")
         check_vector("start_box_m minimum", self.start_box_m[0], 3, -10.0, 10.0)
         check_vector("start_box_m maximum", self.start_box_m[1], 3, -10.0, 10.0)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from toolgen_common.validation import ConfigError, check_range
+from toolgen_common.validation import ConfigError, check_choice, check_instance, check_range
 
 PROFILES = ("cpu", "paper")
 SVD_METHODS = ("warm_jacobi", "jacobi", "sifakis")
@@ -81,9 +81,28 @@ class SimConfig:
     svd: str = "warm_jacobi"  # the particles' 3x3 SVD: warm-started Jacobi, cold "jacobi" or Taichi's "sifakis"
 
     def __post_init__(self):
+        try:
+            self._check_fields()
+        except ConfigError as error:
+            raise SimConfigError(str(error)) from None
         if self.contact_margin_m == 0.0:
             object.__setattr__(self, "contact_margin_m", 0.5 * self.dx)
         self.validate()
+
+    def _check_fields(self) -> None:
+        """Each field's type and range on its own; `validate` checks how they combine."""
+        check_choice("profile", self.profile, PROFILES)
+        check_choice("svd", self.svd, SVD_METHODS)
+        check_instance("material", self.material, MaterialConfig)
+        for name, low, high in (("grid_size", 16, 4096), ("n_particles", 1, 10**8), ("substeps_per_step", 1, 10**5),
+                                ("boundary_cells", 1, 64), ("sdf_resolution", 8, 1024)):  # fmt: skip
+            check_range(name, getattr(self, name), low, high, integer=True)
+        for name, low, high in (("domain_size_m", 0.0, 100.0), ("substep_dt_s", 0.0, 1.0),
+                                ("max_step_translation_m", 0.0, 1.0), ("max_step_rotation_rad", 0.0, math.pi),
+                                ("tool_lever_m", 0.0, 10.0), ("max_particle_speed_m_s", 0.0, 1e4)):  # fmt: skip
+            check_range(name, getattr(self, name), low, high, low_inclusive=False)
+        check_range("contact_margin_m", self.contact_margin_m, 0.0, 1.0)
+        check_range("contact_softness_per_m", self.contact_softness_per_m, 0.0, 1e6)
 
     @property
     def dx(self) -> float:
