@@ -6,11 +6,14 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from toolgen_perception.bags import recording_info
 
 NCD_FLOOR = 0.6  # measured 0.81-0.90, 0.874, 0.904 (the scripted roll scores 0.90); a broken frame or plan scores ~0
 
 
+@pytest.mark.slow  # the full closed loop, as `make demo`; the default suite checks its parts
 def test_run_task_rolls_the_dough_from_the_cameras_through_toolgen_and_the_arm(tmp_path):
     out = tmp_path / "roll"
     proc = subprocess.run([sys.executable, "-m", "toolgen_app.cli", "run-task", "--task", "roll", "--out", str(out)],

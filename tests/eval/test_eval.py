@@ -65,7 +65,7 @@ def test_sweep_names_carry_their_lambdas():
 
 
 def test_baselines_run_through_the_harness_and_novel_tools_are_planned(tmp_path):
-    """~2 min: an untrained (tiny) baselines checkpoint plans two episodes end to end; the plumbing is under test,
+    """~1 min: an untrained (tiny) baselines checkpoint plans an episode end to end; the plumbing is under test,
     not the scores. The novel setting lists each task's novel tools, never the scripted skill."""
     import torch
 
@@ -77,10 +77,10 @@ def test_baselines_run_through_the_harness_and_novel_tools_are_planned(tmp_path)
 
     torch.manual_seed(0)
     weights = save_model(tmp_path / "baselines.pt", BaselineNet(BaselineConfig(scene_width=16, hidden_width=16)), {})
-    result = run_eval(tmp_path / "out", "--methods", "bc-joint", "tfn-traj", "--baseline-weights", str(weights))
+    result = run_eval(tmp_path / "out", "--methods", "bc-joint", "--baseline-weights", str(weights))
     assert result.returncode == 0, result.stderr
     rows = [json.loads(line) for line in (tmp_path / "out" / "episodes.jsonl").read_text().splitlines()]
-    assert [r["method"] for r in rows] == ["bc-joint", "tfn-traj"]
+    assert [r["method"] for r in rows] == ["bc-joint"]  # TFN-Traj end to end: the slow quick-profile test
     assert all(r["waypoints"] == 50 and -5.0 < r["normalized_chamfer_decrease"] <= 1.0 for r in rows)
     specs = plan_episodes(["toolgen", "scripted"], ["novel"], ["roll"], EvalConfig(goals_per_tool=1))
     assert {s.tool for s in specs} == {"pin_slim", "pin_handled", "pin_french", "pin_fat", "mug_wide", "scraper_bench"}
@@ -150,6 +150,7 @@ def test_the_trajopt_oracle_optimises_an_episode(tmp_path):
     assert 0.0 < row["normalized_chamfer_decrease"] <= 1.0 and row["plan_s"] > 0
 
 
+@pytest.mark.slow  # two full episodes; mesh import is in test_user_tools
 def test_a_users_tool_mesh_is_evaluated_on_the_held_out_goals(tmp_path):
     """~1.5 min (two episodes): a rolling pin the user brings (STL in millimetres) next to the training tool, ToolGen
     on one Roll goal; the mesh is setting 'user'."""

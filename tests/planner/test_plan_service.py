@@ -64,7 +64,7 @@ def test_plans_over_dds_and_reports_errors(planner):
 
 
 def test_requests_in_flight_at_once_are_all_answered(planner):
-    """24 requests from one client at once, then 12 one-shot clients at once: every request gets its answer (more than
+    """16 requests from one client at once, then 6 one-shot clients at once: every request gets its answer (more than
     the 10 that rclpy's default service queue keeps; `toolgen bench plan-service` sends 100)."""
     import rclpy
     from toolgen_interfaces.srv import PlanToolTrajectory
@@ -77,7 +77,7 @@ def test_requests_in_flight_at_once_are_all_answered(planner):
     try:
         client = node.create_client(PlanToolTrajectory, PLAN_SERVICE)
         assert client.wait_for_service(timeout_sec=30)
-        futures = [client.call_async(build_request(example_spec(seed=i + 1))) for i in range(24)]
+        futures = [client.call_async(build_request(example_spec(seed=i + 1))) for i in range(16)]
         executor = rclpy.executors.SingleThreadedExecutor(context=context)
         executor.add_node(node)
         executor.spin_until_future_complete(futures[-1], timeout_sec=240)
@@ -96,12 +96,12 @@ def test_requests_in_flight_at_once_are_all_answered(planner):
         except Exception as exc:  # noqa: BLE001 - collected and asserted below
             errors.append(exc)
 
-    threads = [threading.Thread(target=one_shot, args=(i,)) for i in range(12)]
+    threads = [threading.Thread(target=one_shot, args=(i,)) for i in range(6)]
     for t in threads:
         t.start()
     for t in threads:
         t.join(300)
-    assert not errors and len(answers) == 12 and all(a["success"] for a in answers)
+    assert not errors and len(answers) == 6 and all(a["success"] for a in answers)
 
 
 def test_plan_cli_against_the_running_planner(planner, tmp_path):

@@ -164,6 +164,7 @@ def same_demos_as(dataset, out, task):
         assert np.array_equal(a.dough_steps, b.dough_steps) and np.array_equal(a.actions, b.actions)
 
 
+@pytest.mark.slow  # two worker processes regenerate the dataset
 def test_same_seeds_same_demos_with_two_worker_processes(dataset, tmp_path):
     out = tmp_path / "ds"
     result = toolgen("demos", "generate", "--per-task", "2", "--tasks", "roll", "--out", str(out), "--workers", "2",

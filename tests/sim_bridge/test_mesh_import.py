@@ -124,6 +124,7 @@ def test_what_cannot_be_used_is_named(tmp_path):
         read_mesh(tmp_path / "sheet.obj", scale=0.001, longest_side_m=0.2)
 
 
+@pytest.mark.slow  # a rollout per mesh
 def test_a_rollout_runs_with_every_imported_mesh(corpus):
     from toolgen_sim_bridge.sim.config import sim_config
     from toolgen_sim_bridge.sim.env import DoughSim

@@ -132,6 +132,7 @@ def test_bad_scenes_and_actions_are_rejected(DoughSim):
         sim.step(np.array([[0, 0, 0, 0.5, 0, 0]]))
 
 
+@pytest.mark.slow  # the whole library
 def test_every_library_tool_collides(DoughSim):
     """All tools in one batch, in their canonical frames: each is pushed 2 cm into a dough block; the dough must
     move away from it."""
@@ -158,6 +159,7 @@ def test_every_library_tool_collides(DoughSim):
         assert depth.max() < 1.5 * CONFIG.dx, tool.name
 
 
+@pytest.mark.slow  # all four tasks at full size; roll is in test_sim_cli and test_bridge
 def test_scripted_skills_do_their_tasks(DoughSim):
     """The four tasks in one batch of four environments, each with its training tool."""
     from toolgen_sim_bridge.sim.env import Scene
@@ -181,6 +183,7 @@ def test_scripted_skills_do_their_tasks(DoughSim):
         assert lifted > 100, f"{task}: only {lifted} particles lifted"
 
 
+@pytest.mark.slow  # a second full rollout pair
 def test_a_rollout_does_not_depend_on_what_ran_before(DoughSim):
     from toolgen_sim_bridge.sim.rollout import simulate
 
@@ -218,6 +221,7 @@ def test_a_plan_executed_on_the_settled_scene_does_not_settle_it_again(DoughSim)
         execute_plan(sim, instance, tool, plan, settled=True)  # the last execution's steps are in it
 
 
+@pytest.mark.slow  # batched == single is also checked by test_same_seed_same_rollout_and_batched_equals_single
 def test_plans_executed_batched_equal_each_executed_alone(DoughSim):
     """execute_plans runs one episode per environment: the same frames and poses as one execute_plan each, with
     different tools and plans that need different numbers of tracking steps."""

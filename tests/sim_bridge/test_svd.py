@@ -101,7 +101,7 @@ def test_the_warm_started_svd_stays_exact_over_thousands_of_substeps(ti):
     assert worst < 10 * WARM_SVD_TOLERANCE  # 7.2e-5 at 1e-5 (the off-diagonal left, relative to the diagonal's norm)
 
 
-@pytest.mark.parametrize("fast", ["jacobi", "warm_jacobi"])
+@pytest.mark.parametrize("fast", [pytest.param("jacobi", marks=pytest.mark.slow), "warm_jacobi"])  # the default first
 def test_the_fast_svd_rolls_the_dough_as_the_original_path_does(ti, fast):
     """~20 s each: Roll's scripted press and first strokes (20 steps) under Taichi's factorisation and a fast one:
     the dough differs by well under a tenth of a cell (bench sim-physics reports the full 50-step rollouts of every
