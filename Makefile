@@ -21,11 +21,11 @@ test: lint
 	$(VENV)/bin/python -m pytest -q
 
 test-slow: setup
-	$(VENV)/bin/python -m pytest -q -m slow
+	$(VENV)/bin/python -m pytest -q -m slow -n 0
 
 # Ray sends DNS and cloud-metadata probes off the machine even for a private local instance.
 test-ray: setup
-	$(VENV)/bin/python -m pytest -q -m ray
+	$(VENV)/bin/python -m pytest -q -m ray -n 0
 
 # The paper-size demonstration dataset (200 per task); resumable: rerun to continue. Not committed.
 DEMOS_PER_TASK ?= 200

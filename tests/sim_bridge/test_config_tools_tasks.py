@@ -66,6 +66,7 @@ def test_lathe_and_box_are_closed_with_the_right_volume():
     assert box((0.1, 0.02, 0.03)).signed_volume() == pytest.approx(0.1 * 0.02 * 0.03)
 
 
+@pytest.mark.slow  # the whole library
 def test_every_library_tool_has_a_consistent_sdf_and_surface_cloud():
     for spec in LIBRARY:
         tool = load_library_tool(spec.name)
@@ -77,6 +78,7 @@ def test_every_library_tool_has_a_consistent_sdf_and_surface_cloud():
         assert tool.signed_distance(far[None])[0] > 0.8  # 1 m above it, less the tool's own half-size
 
 
+@pytest.mark.slow  # the whole novel library
 def test_novel_tools_test_generalisation(tmp_path):
     """Per task: at least 4 novel tools spanning 0.5-2x the training tool's working size, one of another family,
     handles on most, meshes in a modeller's frame (not the canonical frame the scripted skills assume)."""

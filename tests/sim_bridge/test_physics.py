@@ -80,6 +80,7 @@ def test_same_seed_same_rollout_and_batched_equals_single(DoughSim):
     assert not np.array_equal(singles[0], singles[1])
 
 
+@pytest.mark.slow  # the paper-size profile
 def test_paper_profile_steps_on_the_cpu(DoughSim):
     """The GPU profile's shapes (128^3 grid, 30k particles, 39 substeps) are valid kernels on the CPU too."""
     from toolgen_sim_bridge.sim.env import Scene

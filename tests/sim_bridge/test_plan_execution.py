@@ -95,6 +95,7 @@ def test_a_plan_aligned_to_a_scripted_demo_scores_like_the_demo(task):
     assert abs(executed.normalized_chamfer_decrease - scripted.normalized_chamfer_decrease) < 0.05
 
 
+@pytest.mark.slow  # a check of the benchmark's design: two full rollouts
 def test_the_benchmark_no_longer_leaks_the_answer():
     """The training pin's script replayed with a novel pin in a random frame rolls nothing: a policy has to find
     the reset pose for the tool it gets (with the same pin in its canonical frame the script scored 0.91)."""
