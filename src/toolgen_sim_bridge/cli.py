@@ -166,6 +166,13 @@ def units_arguments(parser) -> None:
 
 
 def register(commands, bench) -> None:
+    _register_sim(commands)
+    _register_tools(commands)
+    _register_demos(commands)
+    _register_benchmarks(bench)
+
+
+def _register_sim(commands) -> None:
     sim = commands.add_parser("sim", help="the dough simulator")
     sim_commands = sim.add_subparsers(dest="sim_command", required=True)
     p = sim_commands.add_parser("rollout", help="simulate one task episode, print a JSON summary (normalized "
@@ -199,6 +206,8 @@ def register(commands, bench) -> None:
     p.add_argument("--format", choices=[".obj", ".ply", ".stl"], default=".obj")
     p.set_defaults(func=_cmd_sim_tools)
 
+
+def _register_tools(commands) -> None:
     tools = commands.add_parser("tools", help="tool libraries: import your own meshes")
     tools_commands = tools.add_subparsers(dest="tools_command", required=True)
     p = tools_commands.add_parser("import", help="check a mesh as the simulator uses it and add it to a user library")
@@ -213,6 +222,8 @@ def register(commands, bench) -> None:
     add_library_argument(p)
     p.set_defaults(func=_cmd_tools_list)
 
+
+def _register_demos(commands) -> None:
     demos = commands.add_parser("demos", help="demonstration datasets")
     demos_commands = demos.add_subparsers(dest="demos_command", required=True)
     p = demos_commands.add_parser("generate", help="generate (or resume) a demonstration dataset")
@@ -252,6 +263,8 @@ def register(commands, bench) -> None:
     p.add_argument("--out", help="write the JSON report here too")
     p.set_defaults(func=_cmd_demos_oracle)
 
+
+def _register_benchmarks(bench) -> None:
     p = add_benchmark(bench, "sim", "simulator throughput (particle-substeps/s), compile and episode times", _bench_sim)
     p.add_argument("--svd", choices=SVD_METHODS, default=config_default(SimConfig, "svd"),
                    help="the particles' SVD (sifakis: Taichi's, the original path)")  # fmt: skip
