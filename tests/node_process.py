@@ -44,6 +44,6 @@ class NodeProcess:
                 self.proc.wait(timeout=15)
             except subprocess.TimeoutExpired:
                 self.proc.kill()
-                self.proc.wait()
+                self.proc.wait(timeout=10)
         self._log.close()
         return self.proc.returncode

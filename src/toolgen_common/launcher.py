@@ -244,7 +244,7 @@ class Launcher:
                 time.sleep(0.05)
         for proc in alive():
             os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+            proc.wait(timeout=10)  # SIGKILL cannot be ignored; only the reaping is waited for
         for name, proc in self._procs.items():
             if name not in crashed and proc.returncode not in (0, None):
                 self._say("launch", f"{name} ended with status {proc.returncode} during shutdown")

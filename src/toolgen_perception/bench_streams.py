@@ -95,7 +95,7 @@ def run_benchmark(phase_s: float = 10.0, seed: int = 0) -> dict:
             time.sleep(phase_s)
             stop.set()
             for thread in threads:
-                thread.join()
+                thread.join(10.0)  # each publishes until `stop`, at most one period more
             end = time.monotonic()
             window = [(t, s) for t, s in statuses if start + 2.0 <= t <= end]  # after a 2 s start-up
             fusions = [dict((kv.key, kv.value) for kv in s.values) for _, s in window if s.values]
