@@ -213,12 +213,40 @@ def _principal_axis_starts(tool: ToolCloud, generated0):
     return geo.matrix_to_quat(R), t
 
 
+class _Adam:
+    """torch.optim.Adam's update as it runs on CPU tensors (its single-tensor path, op for op, so the same bits),
+    without torch.optim: creating an optimiser there imports torch._dynamo and sympy (~1 s), the largest part
+    of a process's first alignment."""
+
+    def __init__(self, params: list[torch.Tensor], lr: float, betas=(0.9, 0.999), eps: float = 1e-8):
+        self.params, self.lr, (self.beta1, self.beta2), self.eps = params, lr, betas, eps
+        self.exp_avg = [torch.zeros_like(p, memory_format=torch.preserve_format) for p in params]
+        self.exp_avg_sq = [torch.zeros_like(p, memory_format=torch.preserve_format) for p in params]
+        self.steps = 0
+
+    def zero_grad(self) -> None:
+        for p in self.params:
+            p.grad = None
+
+    @torch.no_grad()
+    def step(self) -> None:
+        self.steps += 1
+        bias_correction1, bias_correction2 = 1 - self.beta1**self.steps, 1 - self.beta2**self.steps
+        for p, m, v in zip(self.params, self.exp_avg, self.exp_avg_sq, strict=True):
+            if p.grad is None:
+                continue
+            m.lerp_(p.grad, 1 - self.beta1)
+            v.mul_(self.beta2).addcmul_(p.grad, p.grad, value=1 - self.beta2)
+            denom = (v.sqrt() / bias_correction2**0.5).add_(self.eps)
+            p.addcdiv_(m, denom, value=-(self.lr / bias_correction1))
+
+
 # ------------------------------------------------------------------ reset stage
 def _adam_reset(q, t, tool, generated0, dough, config, iters, lr, hint=None):
     """Projected Adam on (quaternion, translation) for a batch of starts; returns final q, t, cost (J_reset).
     With `hint` (3, 3), hint_weight_m * (1 - cos angle to it) joins the objective (`_slide_towards_hint`)."""
     q, t = q.clone().requires_grad_(True), t.clone().requires_grad_(True)
-    opt = torch.optim.Adam([q, t], lr=lr)
+    opt = _Adam([q, t], lr=lr)
     for _ in range(iters):
         opt.zero_grad()
         R = geo.quat_to_matrix(q)
@@ -365,7 +393,7 @@ def _warm_start_deltas(R0, p0, generated):
 
 def _adam_deltas(R0, p0, deltas, tool, generated, config, iters, lr):
     deltas = deltas.clone().requires_grad_(True)
-    opt = torch.optim.Adam([deltas], lr=lr)
+    opt = _Adam([deltas], lr=lr)
     best_cost, best = float("inf"), deltas.detach().clone()
     for _ in range(iters):
         opt.zero_grad()
